@@ -1,0 +1,34 @@
+"""repose engine: the granular model of Olson, Reichhardt, McCloskey & Zieve in Numba.
+
+Public API (no I/O, no study files). See SPEC §1 for the model and its interpretations.
+"""
+
+from .errors import EngineError, StepTooLarge, Unstable
+from .params import INTEGRATORS, ContactParams, RunParams
+from .shapes import Shape, bent_trimer, linear_nmer
+from .simulation import Counters, Energies, Simulation, Status
+from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rate, wall_contact
+from .state import State, build_state
+
+__all__ = [
+    "INTEGRATORS",
+    "ContactParams",
+    "Counters",
+    "Energies",
+    "EngineError",
+    "RunParams",
+    "Shape",
+    "Simulation",
+    "State",
+    "Status",
+    "StepTooLarge",
+    "Unstable",
+    "bent_trimer",
+    "build_state",
+    "check_dt",
+    "critical_dt",
+    "linear_nmer",
+    "pair_contact",
+    "tangential_decay_rate",
+    "wall_contact",
+]

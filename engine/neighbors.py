@@ -1,0 +1,114 @@
+"""[njit unit 1] Cell binning -> CSR Verlet neighbour list with a skin.
+
+Plain functions over plain arrays (style §4.2). Calls nothing outside this file (style §3.4:
+Numba's cache does not see changes in other files).
+
+Contract of ``build_neighbors``: rows exist for mobile elements [0, n_mobile) only. Row i lists
+every element j (mobile or immobile) of another grain with |r_ij| < cutoff, in a fixed order
+(cell by cell, then by index), so the list and every sum over it are reproducible.
+With ``half`` set, a mobile pair appears once (in the row of the smaller index) and a
+mobile-immobile pair in the mobile element's row; otherwise every pair appears in both rows.
+Immobile-immobile pairs never appear.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+JIT_FLAGS = {"cache": True, "error_model": "numpy", "fastmath": False}
+
+
+@njit(**JIT_FLAGS)
+def build_neighbors(pos, grain_of, n_mobile, cutoff, half, out_start, out_idx):
+    """Fill a CSR neighbour list.
+
+    Args:
+        pos: (n_elem, 2) float64 element centres [length].
+        grain_of: (n_elem,) int64 grain of each element, -1 for immobile elements.
+        n_mobile: number of mobile elements (rows of the list).
+        cutoff: pair distance below which j is listed [length] (2 r_g + skin).
+        half: True for a half list (Newton's third law), False for a full list.
+        out_start: (n_mobile + 1,) int64, filled with row offsets.
+        out_idx: (capacity,) int64, filled with neighbour indices up to the capacity.
+
+    Returns:
+        The number of entries the list needs. If it exceeds len(out_idx) the list is
+        incomplete: grow out_idx to at least that and call again.
+    """
+    n_elem = pos.shape[0]
+    cap = out_idx.shape[0]
+    xmin = np.inf
+    ymin = np.inf
+    xmax = -np.inf
+    ymax = -np.inf
+    for i in range(n_elem):
+        x = pos[i, 0]
+        y = pos[i, 1]
+        if x < xmin:
+            xmin = x
+        if x > xmax:
+            xmax = x
+        if y < ymin:
+            ymin = y
+        if y > ymax:
+            ymax = y
+    cell = cutoff
+    nx = int((xmax - xmin) / cell) + 1
+    ny = int((ymax - ymin) / cell) + 1
+    # A runaway element would make the grid huge: coarsen until it is O(n_elem).
+    while nx * ny > 4 * n_elem + 64:
+        cell *= 2.0
+        nx = int((xmax - xmin) / cell) + 1
+        ny = int((ymax - ymin) / cell) + 1
+    inv = 1.0 / cell
+    n_cell = nx * ny
+    cell_of = np.empty(n_elem, dtype=np.int64)
+    count = np.zeros(n_cell + 1, dtype=np.int64)
+    for i in range(n_elem):
+        cx = int((pos[i, 0] - xmin) * inv)
+        cy = int((pos[i, 1] - ymin) * inv)
+        c = cy * nx + cx
+        cell_of[i] = c
+        count[c + 1] += 1
+    for c in range(n_cell):
+        count[c + 1] += count[c]
+    fill = count[:n_cell].copy()
+    members = np.empty(n_elem, dtype=np.int64)
+    for i in range(n_elem):
+        c = cell_of[i]
+        members[fill[c]] = i
+        fill[c] += 1
+    cut2 = cutoff * cutoff
+    k = 0
+    for i in range(n_mobile):
+        out_start[i] = k
+        gi = grain_of[i]
+        c = cell_of[i]
+        cx = c % nx
+        cy = c // nx
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        for ddy in range(-1, 2):
+            yy = cy + ddy
+            if yy < 0 or yy >= ny:
+                continue
+            for ddx in range(-1, 2):
+                xx = cx + ddx
+                if xx < 0 or xx >= nx:
+                    continue
+                cc = yy * nx + xx
+                for m in range(count[cc], count[cc + 1]):
+                    j = members[m]
+                    if j == i or grain_of[j] == gi:
+                        continue
+                    if half and j < n_mobile and j < i:
+                        continue
+                    dx = pos[j, 0] - xi
+                    dy = pos[j, 1] - yi
+                    if dx * dx + dy * dy < cut2:
+                        if k < cap:
+                            out_idx[k] = j
+                        k += 1
+    out_start[n_mobile] = k
+    return k

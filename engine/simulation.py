@@ -1,0 +1,298 @@
+"""Simulation: owns a State, its parameters and neighbour buffers, and drives the kernels.
+
+The run loop follows HOOMD-blue's contract, Numba-shaped (style §4.3); see ``Simulation.run``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Protocol
+
+import numpy as np
+
+from . import kernels, neighbors
+from .errors import Unstable
+from .params import ContactParams, RunParams, as_kernel
+from .stability import check_dt
+from .state import State
+
+
+class Status(IntEnum):
+    """Mirror of the status codes of kernels.advance."""
+
+    OK = kernels.OK
+    REBUILD = kernels.REBUILD
+    NONFINITE = kernels.NONFINITE
+    OVERLAP = kernels.OVERLAP
+
+
+class Recorder(Protocol):
+    """Samples the state every ``every`` steps (when state.step % every == 0)."""
+
+    every: int
+
+    def record(self, sim: Simulation) -> None: ...
+
+
+@dataclass
+class Counters:
+    """Work done by a Simulation: steps, mobile element-steps, list rebuilds, wall time [s]."""
+
+    steps: int = 0
+    element_steps: int = 0
+    rebuilds: int = 0
+    wall_time: float = 0.0
+
+
+@dataclass(frozen=True)
+class Energies:
+    """Kinetic, elastic and gravitational energy [mass length^2/time^2]."""
+
+    kinetic: float
+    elastic: float
+    gravitational: float
+
+    @property
+    def total(self) -> float:
+        return self.kinetic + self.elastic + self.gravitational
+
+
+class Simulation:
+    """Runs the model of SPEC §1 on a State.
+
+    Args:
+        state: the system; it is changed in place.
+        contact: the force law.
+        run: step, integrator, skin, thread mode, blow-up bounds.
+        check_step: refuse a step beyond the stability limit (stability.check_dt).
+
+    Attributes:
+        gravity_rate: d theta/dt of gravity's direction [rad/time] (tilt protocols set it).
+        move_walls: advance wall elements by their velocities (protocols that move walls).
+        counters: work done so far.
+        dt_limit: the computed stability limit [time].
+    """
+
+    def __init__(
+        self,
+        state: State,
+        contact: ContactParams | None = None,
+        run: RunParams | None = None,
+        check_step: bool = True,
+    ) -> None:
+        self.state = state
+        self.contact = contact or ContactParams()
+        self.run_params = run or RunParams()
+        self.dt_limit = check_dt(self.contact, self.run_params) if check_step else math.inf
+        self.kp = as_kernel(self.contact, self.run_params)
+        self.gravity_rate = 0.0
+        self.move_walls = False
+        self.counters = Counters()
+        if self.run_params.parallel:
+            self.mode = kernels.PARALLEL_FULL
+        elif self.run_params.newton3:
+            self.mode = kernels.SERIAL_HALF
+        else:
+            self.mode = kernels.SERIAL_FULL
+        n_mobile = state.n_mobile
+        self._force = np.zeros((n_mobile, 2))
+        self._ovl = np.zeros(n_mobile)
+        self._nbr_start = np.zeros(n_mobile + 1, dtype=np.int64)
+        self._nbr_idx = np.zeros(max(16, 8 * n_mobile), dtype=np.int64)
+        self._pos_ref = state.pos.copy()
+        self._phase = 0
+        self._energy_ref: float | None = None
+        self.max_overlap = 0.0
+        self.rebuild()
+        if self.run_params.integrator == "verlet" and state.step == 0:
+            self._prime()
+
+    # ------------------------------------------------------------------ lists
+    @property
+    def cutoff(self) -> float:
+        return 2.0 * self.contact.radius + self.run_params.skin
+
+    def rebuild(self) -> None:
+        """Rebuild the neighbour list at the current positions."""
+        s = self.state
+        half = self.mode == kernels.SERIAL_HALF
+        need = neighbors.build_neighbors(
+            s.pos, s.grain_of, s.n_mobile, self.cutoff, half, self._nbr_start, self._nbr_idx
+        )
+        if need > self._nbr_idx.shape[0]:
+            self._nbr_idx = np.zeros(int(need * 1.5) + 16, dtype=np.int64)
+            neighbors.build_neighbors(
+                s.pos, s.grain_of, s.n_mobile, self.cutoff, half, self._nbr_start, self._nbr_idx
+            )
+        self._pos_ref[...] = s.pos
+        self.counters.rebuilds += 1
+
+    def neighbor_list(self) -> tuple[np.ndarray, np.ndarray]:
+        """(nbr_start, nbr_idx) CSR of the current list (a view; do not modify)."""
+        return self._nbr_start, self._nbr_idx[: self._nbr_start[-1]]
+
+    # ----------------------------------------------------------------- forces
+    def forces(self) -> np.ndarray:
+        """(n_mobile, 2) element forces at the current state [force]."""
+        s = self.state
+        kernels.compute_forces(
+            s.pos, s.vel, self._nbr_start, self._nbr_idx, s.n_mobile, s.planes, self.kp,
+            s.gravity_angle, self.mode, self._force, self._ovl,
+        )
+        return self._force.copy()
+
+    def grain_loads(self) -> np.ndarray:
+        """(n_grain, 3) net force and torque per grain at the current state."""
+        f = self.forces()
+        out = np.zeros((self.state.n_grain, 3))
+        kernels.grain_loads(self.state.grain_start, self.state.pos, self.state.com, f, out)
+        return out
+
+    def _prime(self) -> None:
+        """Verlet needs the acceleration of the current state before its first step."""
+        s = self.state
+        loads = self.grain_loads()
+        s.acc[:] = loads[:, :2] / s.mass[:, None]
+        multi = np.diff(s.grain_start) > 1
+        s.alpha[:] = np.where(multi, loads[:, 2] / s.inertia, 0.0)
+
+    def energies(self) -> Energies:
+        s = self.state
+        ke, ue, ug = kernels.energies(
+            s.pos, s.com, s.com_vel, s.omega, s.mass, s.inertia, self._nbr_start, self._nbr_idx,
+            s.n_mobile, s.planes, self.kp, s.gravity_angle, self.mode == kernels.SERIAL_HALF,
+        )
+        return Energies(ke, ue, ug)
+
+    def reset_energy_reference(self) -> None:
+        """Forget the energy of the last check (call after adding energy: grains, wall moves)."""
+        self._energy_ref = None
+
+    # ------------------------------------------------------------------- run
+    def run(
+        self,
+        steps: int,
+        until: Callable[[Simulation], bool] | None = None,
+        until_every: int = 1000,
+        recorders: Sequence[Recorder] = (),
+    ) -> int:
+        """Advance up to ``steps`` steps; return the number taken.
+
+        Loop::
+
+            end = step + steps
+            while step < end:
+                n = steps to the next trigger (recorder, until-check, energy check) or to end
+                status, done = kernels.advance(..., n)    # stays in Numba for n steps
+                step += done
+                if status is REBUILD: rebuild the list (resume a half-done Verlet step)
+                if status is NONFINITE or OVERLAP: raise Unstable(diagnosis)
+                at an energy-check step: raise Unstable if energy grew without work done
+                recorders with step % every == 0 record the state
+                if until is checked at this step and until(self): stop
+
+        Recorders fire after the step whose index is a multiple of their ``every``; ``until``
+        is evaluated every ``until_every`` steps.
+        """
+        s = self.state
+        rp = self.run_params
+        start = s.step
+        end = s.step + int(steps)
+        t0 = time.perf_counter()
+        try:
+            while s.step < end:
+                n = end - s.step
+                triggers = [rp.energy_check_every] + [r.every for r in recorders]
+                if until is not None:
+                    triggers.append(until_every)
+                for every in triggers:
+                    n = min(n, every - s.step % every)
+                status, done, theta, om, phase = kernels.advance(
+                    s.pos, s.vel, self._force, self._ovl, s.com, s.angle, s.com_vel, s.omega,
+                    s.acc, s.alpha, s.grain_start, s.body_offset, s.mass, s.inertia,
+                    self._nbr_start, self._nbr_idx, self._pos_ref, s.planes, self.kp,
+                    s.gravity_angle, self.gravity_rate, self.move_walls, n,
+                    rp.integrator_code, self.mode, rp.skin, self._phase,
+                )
+                s.step += done
+                s.time += done * rp.dt
+                s.gravity_angle = float(theta)
+                self.max_overlap = max(self.max_overlap, float(om))
+                self._phase = int(phase)
+                if status == Status.REBUILD:
+                    self.rebuild()
+                    if self._phase == 1:
+                        continue
+                elif status == Status.NONFINITE:
+                    raise Unstable(
+                        "nonfinite", s.step,
+                        f"non-finite positions after {s.step} steps at dt = {rp.dt:g} "
+                        f"(computed limit {self.dt_limit:.4g}); reduce dt or stiffness",
+                    )
+                elif status == Status.OVERLAP:
+                    raise Unstable(
+                        "overlap", s.step,
+                        f"overlap {om:.4g} beyond {rp.overlap_max_fraction:g} r_g = "
+                        f"{self.kp.overlap_max:.4g} at dt = {rp.dt:g} (computed limit "
+                        f"{self.dt_limit:.4g}); the step is too large or k_g too soft for the load",
+                    )
+                if s.step % rp.energy_check_every == 0:
+                    self._check_energy()
+                for r in recorders:
+                    if s.step % r.every == 0:
+                        r.record(self)
+                if until is not None and s.step % until_every == 0 and until(self):
+                    break
+        finally:
+            done_steps = s.step - start
+            self.counters.steps += done_steps
+            self.counters.element_steps += done_steps * s.n_mobile
+            self.counters.wall_time += time.perf_counter() - t0
+        return s.step - start
+
+    def _check_energy(self) -> None:
+        """Energy growth without work done is a blow-up.
+
+        With fixed walls and a fixed gravity direction the mechanical energy of this damped
+        model can only fall. Allowed growth between checks: 10 % of the kinetic + elastic
+        energy (discrete-time sampling of contacts), the work a rotating gravity can do
+        (m g |x| |d theta| per grain) and 1e-12 per element; wall motion skips the check.
+        """
+        if self.move_walls:
+            self._energy_ref = None
+            return
+        e = self.energies()
+        s = self.state
+        if self._energy_ref is not None:
+            ref, ref_soft, ref_theta = self._energy_ref
+            dtheta = abs(s.gravity_angle - ref_theta)
+            work = float(np.sum(s.mass * self.contact.gravity * np.hypot(s.com[:, 0], s.com[:, 1])))
+            allowed = 0.1 * ref_soft + work * dtheta + 1e-12 * s.n_mobile
+            if e.total - ref > allowed:
+                raise Unstable(
+                    "energy_growth", s.step,
+                    f"mechanical energy grew from {ref:.6g} to {e.total:.6g} (allowed "
+                    f"{allowed:.3g}) without work done, at dt = {self.run_params.dt:g} "
+                    f"(computed limit {self.dt_limit:.4g})",
+                )
+        if not np.isfinite(e.total):
+            raise Unstable("nonfinite", s.step, "non-finite energy")
+        self._energy_ref = (e.total, e.kinetic + e.elastic, s.gravity_angle)
+
+    # --------------------------------------------------------------- queries
+    def kinetic_per_element(self) -> float:
+        """Mean kinetic energy per mobile element [mass length^2/time^2]."""
+        s = self.state
+        v2 = np.sum(s.vel[: s.n_mobile] ** 2, axis=1)
+        return float(0.5 * self.contact.mass * v2.mean()) if s.n_mobile else 0.0
+
+    def max_speed(self) -> float:
+        """Largest mobile element speed [length/time]."""
+        s = self.state
+        if s.n_mobile == 0:
+            return 0.0
+        return float(np.sqrt(np.max(np.sum(s.vel[: s.n_mobile] ** 2, axis=1))))

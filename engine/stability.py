@@ -1,0 +1,183 @@
+"""Analytic contact values and the time-step stability limit (SPEC §1).
+
+Two-element contact (relative coordinate, gravity and drag off): a mobile pair has reduced mass
+m/2, so x'' = -(2 k_g) x - (2 gamma m_d/m) x'; against an immobile element the mobile element
+alone moves: x'' = -k_g x - (gamma m_d/m) x'. For an underdamped linear contact
+omega_0^2 = k_eff, zeta = c_eff/(2 omega_0), t_c = pi/(omega_0 sqrt(1 - zeta^2)) and the
+normal restitution e = exp(-pi zeta / sqrt(1 - zeta^2)), independent of impact speed.
+
+Stability of an explicit scheme is set by the stiffest collective mode of a packing, not by a
+pair. ``critical_dt`` takes the triangular packing of spacing 2 r_g (coordination 6, the densest
+a 2D monodisperse packing gets): at each wave vector q of its Brillouin zone the linearised
+equations are x'' = -K(q) x - C(q) x' with
+    K(q) = k_g sum_b (1 - cos q.a_b) n_b n_b^T,
+    C(q) = sum_b (1 - cos q.a_b) (gamma m_d n_b n_b^T + gamma_s m_d t_b t_b^T)/m + eta,
+(max eigenvalue of K is 6 k_g at the zone edge). One step of the integrator is a linear map of
+(x, v); the limit is the largest dt at which its spectral radius stays <= 1 for every q.
+Rigid clumps have larger effective masses at their elements (1/m_eff = 1/M + d^2/I), so a
+monomer packing is the stiffest case.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import StepTooLarge
+from .params import INTEGRATORS, ContactParams, RunParams
+
+
+@dataclass(frozen=True)
+class ContactValues:
+    """Analytic linear-contact values.
+
+    Attributes:
+        omega0: undamped angular frequency [1/time].
+        zeta: damping ratio [1].
+        t_c: contact duration (half a damped period) [time]; inf when overdamped.
+        restitution: normal coefficient of restitution [1]; 0 when overdamped.
+    """
+
+    omega0: float
+    zeta: float
+    t_c: float
+    restitution: float
+
+
+def _values(k_eff: float, c_eff: float) -> ContactValues:
+    w0 = math.sqrt(k_eff)
+    zeta = c_eff / (2.0 * w0)
+    if zeta >= 1.0:
+        return ContactValues(w0, zeta, math.inf, 0.0)
+    s = math.sqrt(1.0 - zeta * zeta)
+    return ContactValues(w0, zeta, math.pi / (w0 * s), math.exp(-math.pi * zeta / s))
+
+
+def pair_contact(contact: ContactParams) -> ContactValues:
+    """Head-on contact of two mobile elements (SPEC §1: e = 0.276, t_c = 0.537 at defaults)."""
+    md = 0.5 if contact.damping_mass == "reduced" else 1.0
+    return _values(2.0 * contact.k_g, 2.0 * contact.gamma * md)
+
+
+def wall_contact(contact: ContactParams) -> ContactValues:
+    """Head-on contact of a mobile element with an immobile one (or a flat wall)."""
+    return _values(contact.k_g, contact.gamma)
+
+
+def tangential_decay_rate(contact: ContactParams, against_wall: bool = False) -> float:
+    """Decay rate of the tangential relative velocity during a contact [1/time].
+
+    Two mobile monomers: d(v_t)/dt = -2 gamma_s (m_d/m) v_t; against an immobile element:
+    -gamma_s v_t (plate drag adds eta to the element's own velocity decay, not to v_t of a pair).
+    """
+    md = 0.5 if contact.damping_mass == "reduced" else 1.0
+    return contact.gamma_s if against_wall else 2.0 * contact.gamma_s * md
+
+
+def _lattice_matrices(contact: ContactParams, nq: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """K(q) and C(q) per unit mass, (n_q, 2, 2) each, for the triangular lattice."""
+    md = 0.5 if contact.damping_mass == "reduced" else 1.0
+    angles = np.deg2rad(np.arange(0, 360, 60))
+    n = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # bond directions (unit)
+    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    a = n  # lattice vectors in units of the spacing
+    b1 = 2 * np.pi * np.array([1.0, -1.0 / math.sqrt(3.0)])
+    b2 = 2 * np.pi * np.array([0.0, 2.0 / math.sqrt(3.0)])
+    u = np.arange(nq) / nq
+    uu, vv = np.meshgrid(u, u, indexing="ij")
+    q = uu.reshape(-1, 1) * b1 + vv.reshape(-1, 1) * b2  # (n_q, 2)
+    w = 1.0 - np.cos(q @ a.T)  # (n_q, 6)
+    nn = np.einsum("bi,bj->bij", n, n)
+    tt = np.einsum("bi,bj->bij", t, t)
+    k = contact.k_g * np.einsum("qb,bij->qij", w, nn)
+    gam = contact.gamma * md
+    gs = contact.gamma_s * md
+    c = np.einsum("qb,bij->qij", w, gam * nn + gs * tt)
+    if contact.plate_friction == "viscous":
+        c = c + contact.eta * np.eye(2)
+    return k, c
+
+
+def _step_matrix(k: np.ndarray, c: np.ndarray, dt: float, integrator: str) -> np.ndarray:
+    """(n_q, 4, 4) linear map of one step on (x, v) for x'' = -K x - C v."""
+    nq = k.shape[0]
+    eye = np.broadcast_to(np.eye(2), (nq, 2, 2))
+    m = np.zeros((nq, 4, 4))
+    if integrator == "euler":
+        # v' = v + dt(-K x - C v); x' = x + dt v'
+        vx = -dt * k
+        vv = eye - dt * c
+        m[:, 2:, :2] = vx
+        m[:, 2:, 2:] = vv
+        m[:, :2, :2] = eye + dt * vx
+        m[:, :2, 2:] = dt * vv
+        return m
+    # velocity Verlet, predicted velocity v + dt a for the force (kernels._verlet_*)
+    h = 0.5 * dt
+    # a = -K x - C v  -> A = [-K, -C]
+    a_x = -k
+    a_v = -c
+    # v_half = v + h a
+    vh_x = h * a_x
+    vh_v = eye + h * a_v
+    # x' = x + dt v_half
+    x1_x = eye + dt * vh_x
+    x1_v = dt * vh_v
+    # v_pred = v_half + h a
+    vp_x = vh_x + h * a_x
+    vp_v = vh_v + h * a_v
+    # a' = -K x' - C v_pred
+    a1_x = -k @ x1_x - c @ vp_x
+    a1_v = -k @ x1_v - c @ vp_v
+    # v' = v_half + h a'
+    m[:, :2, :2] = x1_x
+    m[:, :2, 2:] = x1_v
+    m[:, 2:, :2] = vh_x + h * a1_x
+    m[:, 2:, 2:] = vh_v + h * a1_v
+    return m
+
+
+def _spectral_radius(k: np.ndarray, c: np.ndarray, dt: float, integrator: str) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(_step_matrix(k, c, dt, integrator)))))
+
+
+@lru_cache(maxsize=256)
+def _critical_dt_cached(contact: ContactParams, integrator: str) -> float:
+    k, c = _lattice_matrices(contact)
+    tol = 1e-9
+
+    def stable(dt: float) -> bool:
+        return _spectral_radius(k, c, dt, integrator) <= 1.0 + tol
+
+    lo = 0.0
+    hi = 4.0 / math.sqrt(6.0 * contact.k_g)  # twice the undamped limit 2/omega_max
+    while stable(hi):
+        lo, hi = hi, 2.0 * hi
+        if hi > 1e6:
+            return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+def critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
+    """Largest stable step for a triangular packing of these contacts [time]."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator = {integrator!r}; allowed: {INTEGRATORS}")
+    return _critical_dt_cached(contact, integrator)
+
+
+def check_dt(contact: ContactParams, run: RunParams) -> float:
+    """Return the stability limit, or raise StepTooLarge when run.dt is at or beyond it."""
+    limit = critical_dt(contact, run.integrator)
+    if not run.dt < limit:
+        raise StepTooLarge(
+            run.dt, limit, run.integrator,
+            f"k_g = {contact.k_g:g}, gamma = {contact.gamma:g}, gamma_s = {contact.gamma_s:g}, "
+            f"eta = {contact.eta:g}, m = {contact.mass:g}",
+        )
+    return limit
