@@ -5,6 +5,8 @@ Public API (no I/O, no study files). See SPEC §1 for the model and its interpre
 
 from .errors import EngineError, StepTooLarge, Unstable
 from .params import INTEGRATORS, ContactParams, RunParams
+from .preparation import METHODS, Packing, PrepareInfo, PrepareSettings, prepare, surface_profile
+from .scene import Box, wall_elements
 from .shapes import Shape, bent_trimer, linear_nmer
 from .simulation import Counters, Energies, Simulation, Status
 from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rate, wall_contact
@@ -12,10 +14,15 @@ from .state import State, build_state
 
 __all__ = [
     "INTEGRATORS",
+    "METHODS",
+    "Box",
     "ContactParams",
     "Counters",
     "Energies",
     "EngineError",
+    "Packing",
+    "PrepareInfo",
+    "PrepareSettings",
     "RunParams",
     "Shape",
     "Simulation",
@@ -29,6 +36,9 @@ __all__ = [
     "critical_dt",
     "linear_nmer",
     "pair_contact",
+    "prepare",
+    "surface_profile",
     "tangential_decay_rate",
     "wall_contact",
+    "wall_elements",
 ]

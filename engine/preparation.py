@@ -1,0 +1,493 @@
+"""Preparation of a packing: ``drop`` and ``lattice`` (SPEC §2), ending at rest.
+
+``drop``: grains enter one at a time above the pile at a uniformly random x (the whole grain
+inside the walls) and a uniformly random orientation, and fall under the paper's forces.
+They are released two diameters above the highest element within reach of their footprint, with
+the free-fall terminal velocity (0, -g/eta) they would have after falling from higher (the
+plate drag makes the fall speed independent of the height after ~1/eta). Two feeds:
+  - 'stream': one grain every n/feed_rate time units (feed_rate in elements per time unit,
+    so the mass flux is the same for every shape);
+  - 'slow': the next grain is released only when every element is at rest (the slow limit).
+``lattice``: grains placed on the triangular lattice of spacing 2 r_g that rests in the floor
+pockets; n-mers along one of the three lattice directions, chosen at random among those that fit
+on free sites, sites scanned bottom-up, left to right; a site no grain fits stays vacant.
+Then the packing relaxes under gravity.
+
+Rest (both): the fastest element slower than ``rest_vmax`` and the mean kinetic energy per
+element below ``rest_ke``, both held for ``hold`` time units, checked every ``check_every``
+time units. A preparation that has not come to rest by ``max_time`` is returned with
+info['settled'] = 0.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .params import ContactParams, RunParams
+from .scene import Box, floor_level, wall_elements, wall_planes
+from .shapes import Shape
+from .simulation import Simulation
+from .state import State, build_state
+
+METHODS: tuple[str, ...] = ("drop", "lattice")
+FEEDS: tuple[str, ...] = ("stream", "slow")
+
+
+@dataclass(frozen=True)
+class PrepareSettings:
+    """How a packing is made.
+
+    Attributes:
+        method: 'drop' or 'lattice'.
+        n_elements: number of mobile elements wanted (N_g counts elements, SPEC §1); the pile
+            has n_elements // n grains of n elements. Ignored when fill_height is set.
+        fill_height: alternative to n_elements: fill to this height of element centres
+            [length] (lattice: whole rows up to it; drop: the element count of that lattice).
+        feed: 'stream' or 'slow' (drop only).
+        feed_rate: elements per time unit for the 'stream' feed [1/time].
+        rest_vmax: rest criterion, fastest element [length/time].
+        rest_ke: rest criterion, mean kinetic energy per element [mass length^2/time^2].
+        hold: time the rest criterion must hold [time].
+        check_every: interval of the rest checks [time].
+        max_time: give up settling after this much time in a settling phase [time].
+    """
+
+    method: str = "drop"
+    n_elements: int = 705
+    fill_height: float | None = None
+    feed: str = "stream"
+    feed_rate: float = 0.1
+    rest_vmax: float = 1e-5
+    rest_ke: float = 1e-11
+    hold: float = 10.0
+    check_every: float = 5.0
+    max_time: float = 20000.0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"PrepareSettings.method = {self.method!r}; allowed: {METHODS}")
+        if self.feed not in FEEDS:
+            raise ValueError(f"PrepareSettings.feed = {self.feed!r}; allowed: {FEEDS}")
+        if int(self.n_elements) != self.n_elements or self.n_elements < 1:
+            raise ValueError(
+                f"PrepareSettings.n_elements = {self.n_elements!r}; allowed: an integer >= 1"
+            )
+        for name in ("feed_rate", "rest_vmax", "rest_ke", "hold", "check_every", "max_time"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"PrepareSettings.{name} = {v!r}; allowed: > 0")
+        if self.fill_height is not None and not self.fill_height > 0:
+            raise ValueError(
+                f"PrepareSettings.fill_height = {self.fill_height!r}; allowed: > 0 or None"
+            )
+
+
+def _info_field(units: str, long_name: str) -> dict[str, str]:
+    return {"units": units, "long_name": long_name}
+
+
+@dataclass(frozen=True)
+class PrepareInfo:
+    """What a preparation did (archived per case)."""
+
+    n_grains: int = field(metadata=_info_field("1", "number of grains"))
+    n_elements: int = field(metadata=_info_field("1", "number of mobile elements"))
+    settled: int = field(metadata=_info_field("1", "1 if the pile reached rest"))
+    prep_time: float = field(metadata=_info_field("time", "simulated preparation time"))
+    settle_time: float = field(
+        metadata=_info_field("time", "simulated time from the last grain placed to rest")
+    )
+    prep_steps: int = field(metadata=_info_field("1", "preparation steps"))
+    prep_element_steps: float = field(metadata=_info_field("1", "preparation element-steps"))
+    prep_wall_time: float = field(metadata=_info_field("s", "preparation wall-clock time"))
+    top_height: float = field(metadata=_info_field("length", "mean height of the top surface"))
+    top_roughness: float = field(
+        metadata=_info_field("length", "standard deviation of the top surface height")
+    )
+    max_speed: float = field(metadata=_info_field("length/time", "fastest element at the end"))
+    ke_per_element: float = field(
+        metadata=_info_field("mass length^2/time^2", "kinetic energy per element at the end")
+    )
+
+
+@dataclass(eq=False)
+class Packing:
+    """A prepared pile: its state, the box, the grain shape, the seed and what it cost."""
+
+    state: State
+    box: Box
+    shape: Shape
+    seed: int
+    info: PrepareInfo
+
+    def to_arrays(self) -> dict[str, np.ndarray | float | int | str]:
+        """Everything needed to continue exactly (state, box, shape, seed, info) as plain data."""
+        out: dict[str, np.ndarray | float | int | str] = {
+            f"state.{k}": v for k, v in self.state.to_arrays().items()
+        }
+        for k, v in self.box.as_dict().items():
+            out[f"box.{k}"] = "none" if v is None else v
+        out["shape.name"] = self.shape.name
+        out["shape.offsets"] = self.shape.offsets.copy()
+        out["seed"] = int(self.seed)
+        for k, v in self.info.__dict__.items():
+            out[f"info.{k}"] = v
+        return out
+
+    @classmethod
+    def from_arrays(cls, data: dict[str, np.ndarray | float | int | str]) -> Packing:
+        state = State.from_arrays(
+            {k.split(".", 1)[1]: v for k, v in data.items() if k.startswith("state.")}
+        )
+        box_kw = {k.split(".", 1)[1]: v for k, v in data.items() if k.startswith("box.")}
+        box_kw = {k: (None if isinstance(v, str) and v == "none" else v) for k, v in box_kw.items()}
+        for k in ("width", "height", "wall_spacing", "inner_width"):
+            if box_kw.get(k) is not None:
+                box_kw[k] = float(box_kw[k])
+        box = Box(**{k: (str(v) if k in ("floor", "top") else v) for k, v in box_kw.items()})
+        shape = Shape(str(data["shape.name"]), np.asarray(data["shape.offsets"], dtype=np.float64))
+        info_kw = {k.split(".", 1)[1]: v for k, v in data.items() if k.startswith("info.")}
+        types = dict(PrepareInfo.__annotations__)
+        info = PrepareInfo(
+            **{k: (int(v) if types[k] == "int" else float(v)) for k, v in info_kw.items()}
+        )
+        return cls(state=state, box=box, shape=shape, seed=int(data["seed"]), info=info)
+
+
+# ----------------------------------------------------------------------------- lattice
+def lattice_sites(box: Box, radius: float, y_max: float) -> tuple[NDArray[np.float64], dict]:
+    """Sites of the triangular lattice (spacing 2 r_g) that rests on the floor, inside the box.
+
+    Row k is at y = floor_level + k sqrt(3) r_g; its sites are at x = x0 + r_g (k % 2) + 2 r_g c
+    with x0 the first floor pocket (rough floor) or 2 r_g (smooth floor). Sites that would
+    overlap the wall lining are dropped.
+
+    Returns:
+        sites: (n_site, 2) [length]; index: {(row, column): site number}.
+    """
+    wall_pos, _ = wall_elements(box, radius)
+    d = 2.0 * radius
+    h = math.sqrt(3.0) * radius
+    y0 = floor_level(box, radius)
+    x0 = 0.5 * box.spacing(radius) if box.floor == "rough" else d
+    sites: list[tuple[float, float]] = []
+    index: dict[tuple[int, int], int] = {}
+    k = 0
+    while y0 + k * h <= y_max + 1e-9:
+        y = y0 + k * h
+        xs = x0 + radius * (k % 2) + d * np.arange(int(box.right_x / d) + 2)
+        near = wall_pos[np.abs(wall_pos[:, 1] - y) < d]
+        for c, x in enumerate(xs):
+            if not 0.0 < x < box.right_x:
+                continue
+            if near.shape[0] and np.min(np.hypot(near[:, 0] - x, near[:, 1] - y)) < d - 1e-9:
+                continue
+            index[(k, c)] = len(sites)
+            sites.append((x, y))
+        k += 1
+    return np.array(sites).reshape(-1, 2), index
+
+
+def _lattice_grains(
+    box: Box, shape: Shape, radius: float, n_grains: int, rng: np.random.Generator,
+    y_max: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Centres and angles of n-mers tiled on free lattice sites (see module docstring)."""
+    n = shape.n_elements
+    sites, index = lattice_sites(box, radius, y_max)
+    free = np.ones(sites.shape[0], dtype=bool)
+    coms: list[NDArray[np.float64]] = []
+    angles: list[float] = []
+    # lattice steps from (row, column): 0°: same row, 60°: up-right, 120°: up-left
+    def step(key: tuple[int, int], direction: int) -> tuple[int, int]:
+        k, c = key
+        if direction == 0:
+            return k, c + 1
+        if direction == 1:
+            return k + 1, c + (k % 2)
+        return k + 1, c - 1 + (k % 2)
+
+    order = sorted(index, key=lambda kc: (kc[0], sites[index[kc], 0]))
+    for key in order:
+        if len(coms) >= n_grains:
+            break
+        if not free[index[key]]:
+            continue
+        if n == 1:
+            free[index[key]] = False
+            coms.append(sites[index[key]])
+            angles.append(0.0)
+            continue
+        for direction in rng.permutation(3):
+            chain = [key]
+            for _ in range(n - 1):
+                chain.append(step(chain[-1], int(direction)))
+            idx = [index.get(kc) for kc in chain]
+            if all(i is not None and free[i] for i in idx):
+                for i in idx:
+                    free[i] = False
+                pts = sites[idx]
+                coms.append(pts.mean(axis=0))
+                angles.append(math.radians(60.0 * int(direction)))
+                break
+    if len(coms) < n_grains:
+        raise ValueError(
+            f"lattice: only {len(coms)} of {n_grains} grains fit below y = {y_max:g} in a box of "
+            f"width {box.right_x:g}; allowed: a taller box or fewer elements"
+        )
+    return np.array(coms), np.array(angles)
+
+
+# ------------------------------------------------------------------------------- helpers
+def _rest(sim: Simulation, settings: PrepareSettings) -> bool:
+    return sim.max_speed() < settings.rest_vmax and sim.kinetic_per_element() < settings.rest_ke
+
+
+def _run_to_rest(sim: Simulation, settings: PrepareSettings, max_time: float) -> bool:
+    """Run until the rest criterion has held for settings.hold; False if max_time ran out."""
+    dt = sim.run_params.dt
+    every = max(1, round(settings.check_every / dt))
+    need = max(1, math.ceil(settings.hold / settings.check_every))
+    held = 0
+    steps = math.ceil(max_time / dt)
+    done = 0
+    while done < steps:
+        done += sim.run(min(every, steps - done))
+        held = held + 1 if _rest(sim, settings) else 0
+        if held >= need:
+            return True
+    return False
+
+
+def surface_profile(
+    state: State, radius: float, x_lo: float, x_hi: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Top of the pile: the highest element centre in columns 2 r_g wide.
+
+    Returns:
+        x: (n_bin,) column centres [length]; h: (n_bin,) highest centre, nan if empty [length].
+    """
+    d = 2.0 * radius
+    edges = np.arange(x_lo, x_hi + 1e-9, d)
+    if edges.shape[0] < 2:
+        edges = np.array([x_lo, x_hi])
+    pos = state.pos[: state.n_mobile]
+    h = np.full(edges.shape[0] - 1, np.nan)
+    b = np.clip(np.searchsorted(edges, pos[:, 0], side="right") - 1, 0, h.shape[0] - 1)
+    for i in range(h.shape[0]):
+        ys = pos[b == i, 1]
+        if ys.size:
+            h[i] = ys.max()
+    return 0.5 * (edges[1:] + edges[:-1]), h
+
+
+def _target_elements(box: Box, shape: Shape, radius: float, settings: PrepareSettings) -> int:
+    if settings.fill_height is None:
+        return int(settings.n_elements)
+    sites, _ = lattice_sites(box, radius, settings.fill_height)
+    return int(sites.shape[0])
+
+
+def _finish(
+    sim: Simulation, box: Box, shape: Shape, seed: int, settled: bool, settle_time: float,
+    n_grains: int, wall_t0: float, extra_steps: int = 0, extra_element_steps: int = 0,
+) -> Packing:
+    s = sim.state
+    _x, h = surface_profile(s, sim.contact.radius, 0.0, box.right_x)
+    # the columns touching the walls are shadowed by the lining; use the inner ones
+    inner = h[1:-1] if h.shape[0] > 2 else h
+    info = PrepareInfo(
+        n_grains=n_grains,
+        n_elements=s.n_mobile,
+        settled=int(settled),
+        prep_time=float(s.time),
+        settle_time=float(settle_time),
+        prep_steps=int(sim.counters.steps + extra_steps),
+        prep_element_steps=float(sim.counters.element_steps + extra_element_steps),
+        prep_wall_time=float(_time.perf_counter() - wall_t0),
+        top_height=float(np.nanmean(inner)),
+        top_roughness=float(np.nanstd(inner)),
+        max_speed=sim.max_speed(),
+        ke_per_element=sim.kinetic_per_element(),
+    )
+    return Packing(state=s, box=box, shape=shape, seed=int(seed), info=info)
+
+
+# ------------------------------------------------------------------------------ prepare
+def prepare(
+    box: Box,
+    shape: Shape,
+    contact: ContactParams | None = None,
+    run: RunParams | None = None,
+    settings: PrepareSettings | None = None,
+    seed: int = 0,
+) -> Packing:
+    """Make a packing of ``shape`` grains in ``box`` and bring it to rest.
+
+    Args:
+        box: the container (the right wall at box.right_x).
+        shape: the grain shape (every grain the same).
+        contact, run: model and integration parameters (defaults: SPEC §1).
+        settings: preparation method and rest criterion.
+        seed: fixes every random choice.
+
+    Returns:
+        The Packing at rest (or with info.settled = 0 if max_time ran out).
+    """
+    contact = contact or ContactParams()
+    run = run or RunParams()
+    settings = settings or PrepareSettings()
+    rng = np.random.default_rng(seed)
+    r = contact.radius
+    n_elem_target = _target_elements(box, shape, r, settings)
+    n_grains = n_elem_target // shape.n_elements
+    if n_grains < 1:
+        raise ValueError(
+            f"prepare: n_elements = {n_elem_target} is fewer than one {shape.name} of "
+            f"{shape.n_elements} elements; allowed: n_elements >= {shape.n_elements}"
+        )
+    extent = 2.0 * r * shape.n_elements
+    if extent > box.right_x - 2.0 * r:
+        raise ValueError(
+            f"prepare: a {shape.name} ({extent:g} long) does not fit between the walls "
+            f"(width {box.right_x:g}); allowed: a grain shorter than the box"
+        )
+    wall_pos, wall_id = wall_elements(box, r)
+    planes = wall_planes(box)
+    t0 = _time.perf_counter()
+    if settings.method == "lattice":
+        coms, angles = _lattice_grains(box, shape, r, n_grains, rng, box.height - r)
+        # grains along a lattice direction: the 0°, 60°, 120° choice is the random orientation;
+        # the direction of travel along the axis is equivalent by symmetry of a linear n-mer
+        state = build_state([shape] * n_grains, coms, angles, wall_pos, wall_id, contact.mass, r,
+                            planes)
+        sim = Simulation(state, contact, run)
+        settled = _run_to_rest(sim, settings, settings.max_time)
+        return _finish(sim, box, shape, seed, settled, state.time, n_grains, t0)
+    return _drop(box, shape, contact, run, settings, rng, n_grains, wall_pos, wall_id, planes,
+                 seed, t0)
+
+
+def _drop(
+    box: Box, shape: Shape, contact: ContactParams, run: RunParams, settings: PrepareSettings,
+    rng: np.random.Generator, n_grains: int, wall_pos: NDArray[np.float64],
+    wall_id: NDArray[np.int64], planes: NDArray[np.float64], seed: int, t0: float,
+) -> Packing:
+    r = contact.radius
+    n = shape.n_elements
+    v_fall = contact.gravity / contact.eta if contact.eta > 0 else 0.0
+    interval = n / settings.feed_rate
+    steps_between = max(1, round(interval / run.dt))
+    coms = np.zeros((0, 2))
+    angles = np.zeros(0)
+    vels = np.zeros((0, 2))
+    omegas = np.zeros(0)
+    accs = np.zeros((0, 2))
+    alphas = np.zeros(0)
+    time_now = 0.0
+    step_now = 0
+    steps_total = 0
+    element_steps_total = 0
+    sim: Simulation | None = None
+    for _g in range(n_grains):
+        found = None
+        for _delay in range(200):
+            found = _release_point(shape, sim, wall_pos, box, r, v_fall, rng)
+            if found is not None or sim is None:
+                break
+            # the release zone is crowded by falling grains: let them fall a while
+            sim.run(steps_between)
+        if found is None:
+            raise ValueError(
+                f"drop: no room to release grain {_g + 1} of {n_grains} below the box top "
+                f"(height {box.height:g}); allowed: a taller box or fewer elements"
+            )
+        x, y, phi = found
+        if sim is not None:
+            st = sim.state
+            coms, angles = st.com.copy(), st.angle.copy()
+            vels, omegas = st.com_vel.copy(), st.omega.copy()
+            accs, alphas = st.acc.copy(), st.alpha.copy()
+            time_now, step_now = st.time, st.step
+            steps_total += sim.counters.steps
+            element_steps_total += sim.counters.element_steps
+        coms = np.concatenate([coms, [[x, y]]])
+        angles = np.concatenate([angles, [phi]])
+        vels = np.concatenate([vels, [[0.0, -v_fall]]])
+        omegas = np.concatenate([omegas, [0.0]])
+        accs = np.concatenate([accs, [[0.0, 0.0]]])
+        alphas = np.concatenate([alphas, [0.0]])
+        k = coms.shape[0]
+        state = build_state([shape] * k, coms, angles, wall_pos, wall_id, contact.mass, r, planes)
+        state.com_vel[:] = vels
+        state.omega[:] = omegas
+        state.acc[:] = accs
+        state.alpha[:] = alphas
+        _sync_element_velocities(state)
+        state.time, state.step = time_now, step_now
+        sim = Simulation(state, contact, run)
+        if settings.feed == "slow":
+            _run_to_rest(sim, settings, settings.max_time)
+        elif _g < n_grains - 1:
+            sim.run(steps_between)
+    assert sim is not None
+    t_last = sim.state.time
+    settled = _run_to_rest(sim, settings, settings.max_time)
+    return _finish(sim, box, shape, seed, settled, sim.state.time - t_last, n_grains, t0,
+                   steps_total, element_steps_total)
+
+
+def _release_point(
+    shape: Shape, sim: Simulation | None, wall_pos: NDArray[np.float64], box: Box, r: float,
+    v_fall: float, rng: np.random.Generator, attempts: int = 50,
+) -> tuple[float, float, float] | None:
+    """A free release point (x, y, angle) above the resting pile, or None after ``attempts``.
+
+    The grain's lowest element is released 2 r_g above the highest *resting* element (speed
+    below v_fall/2) within reach of its footprint; a point that overlaps a falling grain or a
+    wall is rejected and another x drawn.
+    """
+    d = 2.0 * r
+    n = shape.n_elements
+    if sim is not None:
+        cur = sim.state.pos[: sim.state.n_mobile]
+        v = sim.state.vel[: sim.state.n_mobile]
+        speed = np.hypot(v[:, 0], v[:, 1])
+        resting = cur[speed < 0.5 * v_fall] if v_fall > 0 else cur
+    else:
+        cur = np.zeros((0, 2))
+        resting = cur
+    others = np.concatenate([cur, wall_pos])
+    for _ in range(attempts):
+        phi = float(rng.uniform(0.0, math.pi)) if n > 1 else 0.0
+        c, s_ = math.cos(phi), math.sin(phi)
+        body = shape.offsets @ np.array([[c, s_], [-s_, c]])
+        half_x = float(np.max(np.abs(body[:, 0]))) + r
+        lo = d + half_x - r
+        hi = box.right_x - d - half_x + r
+        x = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
+        reach = np.abs(resting[:, 0] - x) < half_x + r
+        top = float(resting[reach, 1].max()) if np.any(reach) else 0.0
+        y = top + d + float(np.max(-body[:, 1])) + r
+        pts = body + np.array([x, y])
+        if float(np.max(pts[:, 1])) > box.height - r:
+            continue
+        dist = np.hypot(others[:, 0][None] - pts[:, 0][:, None],
+                        others[:, 1][None] - pts[:, 1][:, None])
+        if others.shape[0] == 0 or float(dist.min()) >= d:
+            return x, y, phi
+    return None
+
+
+def _sync_element_velocities(state: State) -> None:
+    """Element velocities V + omega x d from the grain velocities."""
+    g = state.grain_of[: state.n_mobile]
+    d = state.pos[: state.n_mobile] - state.com[g]
+    w = state.omega[g]
+    state.vel[: state.n_mobile, 0] = state.com_vel[g, 0] - w * d[:, 1]
+    state.vel[: state.n_mobile, 1] = state.com_vel[g, 1] + w * d[:, 0]

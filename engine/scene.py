@@ -1,0 +1,120 @@
+"""Scenes: a box whose floor and side walls are lined with immobile elements (SPEC §1, §2).
+
+Coordinates: the floor lining's centres lie on y = 0, the left wall's on x = 0, the right
+wall's on x = inner_width (the right wall may start inside the box and be moved out to
+x = width by the collapse protocol). Lining elements have the grains' radius r_g and are spaced
+``wall_spacing`` apart (2 r_g by default: touching, which makes 30° floor pockets; a wider
+spacing makes deeper pockets). The side columns start one spacing above the floor and reach
+the box height. A smooth floor is a flat wall at y = 0 (normal +y) instead of the lining.
+A closed top adds a lined row at y = height.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FLOOR = 0
+LEFT = 1
+RIGHT = 2
+TOP = 3
+
+FLOORS: tuple[str, ...] = ("rough", "smooth")
+TOPS: tuple[str, ...] = ("open", "closed")
+
+
+@dataclass(frozen=True)
+class Box:
+    """A rectangular container.
+
+    Attributes:
+        width: floor length, i.e. the x of the right wall at full width [length].
+        height: height of the side walls [length].
+        wall_spacing: centre spacing of the lining elements [length]; None means 2 r_g.
+        floor: 'rough' (lined with immobile elements) or 'smooth' (a flat wall).
+        top: 'open' or 'closed' (a lined row at y = height).
+        inner_width: initial x of the right wall [length]; None means width. The collapse
+            protocol prepares in a box of inner_width and moves the wall out to width.
+    """
+
+    width: float = 20.0
+    height: float = 36.0
+    wall_spacing: float | None = None
+    floor: str = "rough"
+    top: str = "open"
+    inner_width: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"Box.{name} = {v!r}; allowed: > 0")
+        if self.wall_spacing is not None and not self.wall_spacing > 0:
+            raise ValueError(f"Box.wall_spacing = {self.wall_spacing!r}; allowed: > 0 or None")
+        if self.floor not in FLOORS:
+            raise ValueError(f"Box.floor = {self.floor!r}; allowed: {FLOORS}")
+        if self.top not in TOPS:
+            raise ValueError(f"Box.top = {self.top!r}; allowed: {TOPS}")
+        if self.inner_width is not None and not (0 < self.inner_width <= self.width):
+            raise ValueError(
+                f"Box.inner_width = {self.inner_width!r}; allowed: 0 < inner_width <= width "
+                f"= {self.width:g}, or None"
+            )
+
+    @property
+    def right_x(self) -> float:
+        """Initial x of the right wall [length]."""
+        return self.width if self.inner_width is None else self.inner_width
+
+    def spacing(self, radius: float) -> float:
+        return 2.0 * radius if self.wall_spacing is None else float(self.wall_spacing)
+
+    def as_dict(self) -> dict[str, float | str | None]:
+        return asdict(self)
+
+
+def _line(start: float, stop: float, step: float) -> NDArray[np.float64]:
+    n = int(np.floor((stop - start) / step + 1e-9)) + 1
+    return start + step * np.arange(max(n, 0), dtype=np.float64)
+
+
+def wall_elements(box: Box, radius: float) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Centres and wall labels of the immobile lining.
+
+    Returns:
+        pos: (n_wall, 2) float64 [length]; wall_id: (n_wall,) FLOOR, LEFT, RIGHT or TOP.
+    """
+    s = box.spacing(radius)
+    parts: list[NDArray[np.float64]] = []
+    ids: list[NDArray[np.int64]] = []
+    if box.floor == "rough":
+        xs = _line(0.0, box.width, s)
+        parts.append(np.stack([xs, np.zeros_like(xs)], axis=1))
+        ids.append(np.full(xs.shape[0], FLOOR, dtype=np.int64))
+    ys = _line(s, box.height, s)
+    for x, wid in ((0.0, LEFT), (box.right_x, RIGHT)):
+        parts.append(np.stack([np.full_like(ys, x), ys], axis=1))
+        ids.append(np.full(ys.shape[0], wid, dtype=np.int64))
+    if box.top == "closed":
+        xs = _line(s, box.width - 0.5 * s, s)
+        parts.append(np.stack([xs, np.full_like(xs, box.height)], axis=1))
+        ids.append(np.full(xs.shape[0], TOP, dtype=np.int64))
+    return np.concatenate(parts), np.concatenate(ids)
+
+
+def wall_planes(box: Box) -> NDArray[np.float64]:
+    """Flat walls as rows (n_x, n_y, c), meaning n.x >= c inside: a smooth floor at y = 0."""
+    if box.floor == "smooth":
+        return np.array([[0.0, 1.0, 0.0]])
+    return np.zeros((0, 3))
+
+
+def floor_level(box: Box, radius: float) -> float:
+    """Height of the centres of the lowest resting elements [length] (rough: 30° pockets)."""
+    if box.floor == "smooth":
+        return radius
+    s = box.spacing(radius)
+    half = min(0.5 * s, 2.0 * radius)
+    return float(np.sqrt((2.0 * radius) ** 2 - half**2))
