@@ -3,6 +3,7 @@
 Public API (no I/O, no study files). See SPEC §1 for the model and its interpretations.
 """
 
+from .collapsing import CollapseResult, CollapseSettings, collapse, flank_slope, spectral_peak
 from .errors import EngineError, StepTooLarge, Unstable
 from .params import INTEGRATORS, ContactParams, RunParams
 from .preparation import METHODS, Packing, PrepareInfo, PrepareSettings, prepare, surface_profile
@@ -11,13 +12,19 @@ from .shapes import Shape, bent_trimer, linear_nmer
 from .simulation import Counters, Energies, Simulation, Status
 from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rate, wall_contact
 from .state import State, build_state
+from .tilting import TILT_MODES, AvalancheDetector, DetectorSettings, TiltResult, TiltSettings, tilt
 
 __all__ = [
     "INTEGRATORS",
     "METHODS",
+    "TILT_MODES",
+    "AvalancheDetector",
     "Box",
+    "CollapseResult",
+    "CollapseSettings",
     "ContactParams",
     "Counters",
+    "DetectorSettings",
     "Energies",
     "EngineError",
     "Packing",
@@ -29,16 +36,22 @@ __all__ = [
     "State",
     "Status",
     "StepTooLarge",
+    "TiltResult",
+    "TiltSettings",
     "Unstable",
     "bent_trimer",
     "build_state",
     "check_dt",
+    "collapse",
     "critical_dt",
+    "flank_slope",
     "linear_nmer",
     "pair_contact",
     "prepare",
+    "spectral_peak",
     "surface_profile",
     "tangential_decay_rate",
+    "tilt",
     "wall_contact",
     "wall_elements",
 ]

@@ -1,0 +1,279 @@
+"""Tilt protocol: rotate gravity until the first avalanche; its angle is Theta_s (SPEC §3).
+
+Gravity is g (sin theta, -cos theta): a positive tilt pulls the pile toward +x (the right wall).
+
+Two ways to tilt:
+  - 'ramp': theta grows continuously at ``rate`` [degree/time] from 0;
+  - 'steps': theta grows by ``step`` [degree]; after each increment the pile relaxes until it is
+    at rest (the preparation's rest criterion) or ``relax_max`` time has passed.
+
+The avalanche detector (``AvalancheDetector``) is explicit and has four parameters:
+  - displacement d* (in units of r_g) and min_fraction f*: an avalanche is f* of the mobile
+    elements (at least ``min_elements``) each displaced more than d* r_g from a reference;
+  - window T_w [time] (ramp): the reference is the configuration T_w earlier, so it follows
+    the slow elastic creep of a loaded pile (creep at speed v moves v T_w, far below d* r_g),
+    while a slipping block or a flowing layer moves d* r_g within T_w. In 'steps' the reference
+    is the configuration at the start of the step.
+A step that is still moving (fastest element above rest_vmax) when relax_max runs out also
+counts as failed ('moving_at_cap'). The detector is checked every ``check_every`` time units and
+the case stops at the first detection. Besides theta_s the result records the onset angle of the
+last uninterrupted stretch in which the fastest element exceeded ``speed`` (a kinetic-energy
+signal that tells how early the motion that became the avalanche began).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .params import ContactParams, RunParams
+from .preparation import Packing, PrepareSettings
+from .simulation import Simulation
+
+TILT_MODES: tuple[str, ...] = ("ramp", "steps")
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """Avalanche detector parameters (module docstring).
+
+    Attributes:
+        displacement: d*, displacement threshold in units of r_g [1].
+        min_fraction: f*, fraction of mobile elements that must exceed it [1].
+        min_elements: and at least this many elements [1].
+        window: T_w, look-back time of the ramp reference [time].
+        speed: speed threshold of the onset signal [length/time].
+        check_every: detector interval [time].
+    """
+
+    displacement: float = 0.25
+    min_fraction: float = 0.02
+    min_elements: int = 3
+    window: float = 50.0
+    speed: float = 1e-4
+    check_every: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("displacement", "min_fraction", "window", "speed", "check_every"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"DetectorSettings.{name} = {v!r}; allowed: > 0")
+        if self.min_fraction > 1:
+            raise ValueError(
+                f"DetectorSettings.min_fraction = {self.min_fraction!r}; allowed: (0, 1]"
+            )
+        if self.window < self.check_every:
+            raise ValueError(
+                f"DetectorSettings.window = {self.window!r}; allowed: >= check_every "
+                f"= {self.check_every!r}"
+            )
+
+
+@dataclass(frozen=True)
+class TiltSettings:
+    """Tilt protocol parameters.
+
+    Attributes:
+        mode: 'ramp' or 'steps'.
+        rate: ramp rate [degree/time].
+        step: increment of the quasi-static steps [degree].
+        relax_max: longest relaxation after one step [time].
+        max_angle: give up (no avalanche) beyond this angle [degree].
+        detector: the avalanche detector.
+        rest: the rest criterion of the step relaxation (rest_vmax, rest_ke, hold, check_every
+            of a PrepareSettings).
+    """
+
+    mode: str = "ramp"
+    rate: float = 1e-3
+    step: float = 0.5
+    relax_max: float = 500.0
+    max_angle: float = 60.0
+    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    rest: PrepareSettings = field(default_factory=PrepareSettings)
+
+    def __post_init__(self) -> None:
+        if self.mode not in TILT_MODES:
+            raise ValueError(f"TiltSettings.mode = {self.mode!r}; allowed: {TILT_MODES}")
+        for name in ("rate", "step", "relax_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"TiltSettings.{name} = {v!r}; allowed: > 0")
+        if not 0 < self.max_angle <= 90:
+            raise ValueError(f"TiltSettings.max_angle = {self.max_angle!r}; allowed: (0, 90]")
+
+
+def _meta(units: str, long_name: str) -> dict[str, str]:
+    return {"units": units, "long_name": long_name}
+
+
+@dataclass(frozen=True)
+class TiltResult:
+    """What the tilt protocol found (archived per case)."""
+
+    theta_s: float = field(metadata=_meta("degree", "maximum angle of stability (first avalanche)"))
+    found: int = field(metadata=_meta("1", "1 if an avalanche was detected before max_angle"))
+    theta_onset: float = field(
+        metadata=_meta("degree", "onset angle: fastest element above the speed threshold since")
+    )
+    theta_stable: float = field(metadata=_meta("degree", "last angle at which the pile held"))
+    n_moved: int = field(metadata=_meta("1", "elements displaced beyond the threshold"))
+    fraction_moved: float = field(metadata=_meta("1", "fraction of elements displaced"))
+    where_x: float = field(metadata=_meta("length", "mean x of the displaced elements"))
+    where_y: float = field(metadata=_meta("length", "mean y of the displaced elements"))
+    reason: str = field(metadata=_meta("", "what fired: displacement, moving_at_cap, max_angle"))
+    tilt_time: float = field(metadata=_meta("time", "simulated time of the tilt"))
+    tilt_steps: int = field(metadata=_meta("1", "steps of the tilt"))
+    tilt_element_steps: float = field(metadata=_meta("1", "element-steps of the tilt"))
+    tilt_wall_time: float = field(metadata=_meta("s", "wall-clock time of the tilt"))
+
+
+class AvalancheDetector:
+    """Displacement detector with a look-back reference (module docstring).
+
+    Args:
+        settings: thresholds and window.
+        radius: r_g [length].
+        n_mobile: number of mobile elements.
+    """
+
+    def __init__(self, settings: DetectorSettings, radius: float, n_mobile: int) -> None:
+        self.settings = settings
+        self.limit = settings.displacement * radius
+        self.need = max(int(settings.min_elements), math.ceil(settings.min_fraction * n_mobile))
+        self.n_mobile = n_mobile
+        depth = max(1, round(settings.window / settings.check_every))
+        self._history: deque[NDArray[np.float64]] = deque(maxlen=depth + 1)
+        self.moved: NDArray[np.bool_] = np.zeros(n_mobile, dtype=bool)
+
+    def reset(self, pos: NDArray[np.float64]) -> None:
+        """Start over with ``pos`` as the only reference."""
+        self._history.clear()
+        self._history.append(pos[: self.n_mobile].copy())
+        self.moved[:] = False
+
+    def displaced(self, pos: NDArray[np.float64], reference: NDArray[np.float64]) -> bool:
+        """Mark elements displaced beyond the limit from ``reference``; True if enough are."""
+        d = pos[: self.n_mobile] - reference
+        self.moved = np.hypot(d[:, 0], d[:, 1]) > self.limit
+        return int(self.moved.sum()) >= self.need
+
+    def update(self, pos: NDArray[np.float64]) -> bool:
+        """Compare with the oldest configuration in the window, then store ``pos``."""
+        if not self._history:
+            self.reset(pos)
+            return False
+        fired = self.displaced(pos, self._history[0])
+        self._history.append(pos[: self.n_mobile].copy())
+        return fired
+
+
+def tilt(
+    packing: Packing,
+    contact: ContactParams | None = None,
+    run: RunParams | None = None,
+    settings: TiltSettings | None = None,
+) -> TiltResult:
+    """Tilt a prepared pile until its first avalanche (the packing's state is not changed).
+
+    Returns:
+        TiltResult with theta_s in degrees (nan when nothing was found below max_angle).
+    """
+    contact = contact or ContactParams()
+    run = run or RunParams()
+    settings = settings or TiltSettings()
+    state = packing.state.copy()
+    state.gravity_angle = 0.0
+    sim = Simulation(state, contact, run)
+    det = AvalancheDetector(settings.detector, contact.radius, state.n_mobile)
+    t0 = _time.perf_counter()
+    time0 = state.time
+    if settings.mode == "ramp":
+        out = _ramp(sim, det, settings)
+    else:
+        out = _steps(sim, det, settings)
+    theta_s, found, theta_onset, theta_stable, reason = out
+    moved = det.moved
+    pos = state.pos[: state.n_mobile]
+    n_moved = int(moved.sum()) if found else 0
+    return TiltResult(
+        theta_s=theta_s,
+        found=int(found),
+        theta_onset=theta_onset,
+        theta_stable=theta_stable,
+        n_moved=n_moved,
+        fraction_moved=n_moved / max(1, state.n_mobile),
+        where_x=float(pos[moved, 0].mean()) if n_moved else math.nan,
+        where_y=float(pos[moved, 1].mean()) if n_moved else math.nan,
+        reason=reason,
+        tilt_time=float(state.time - time0),
+        tilt_steps=int(sim.counters.steps),
+        tilt_element_steps=float(sim.counters.element_steps),
+        tilt_wall_time=float(_time.perf_counter() - t0),
+    )
+
+
+def _ramp(
+    sim: Simulation, det: AvalancheDetector, settings: TiltSettings
+) -> tuple[float, bool, float, float, str]:
+    s = sim.state
+    ds = settings.detector
+    dt = sim.run_params.dt
+    every = max(1, round(ds.check_every / dt))
+    sim.gravity_rate = math.radians(settings.rate)
+    det.reset(s.pos)
+    onset = math.nan
+    theta_max = math.radians(settings.max_angle)
+    while s.gravity_angle < theta_max:
+        theta_before = s.gravity_angle
+        sim.run(every)
+        fast = sim.max_speed() > ds.speed
+        if fast and math.isnan(onset):
+            onset = math.degrees(theta_before)
+        elif not fast:
+            onset = math.nan
+        if det.update(s.pos):
+            theta = math.degrees(s.gravity_angle)
+            stable = math.degrees(theta_before)
+            return theta, True, onset if not math.isnan(onset) else theta, stable, "displacement"
+    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle"
+
+
+def _steps(
+    sim: Simulation, det: AvalancheDetector, settings: TiltSettings
+) -> tuple[float, bool, float, float, str]:
+    s = sim.state
+    ds = settings.detector
+    rest = settings.rest
+    dt = sim.run_params.dt
+    every = max(1, round(ds.check_every / dt))
+    need_hold = max(1, math.ceil(rest.hold / ds.check_every))
+    n_checks = max(1, math.ceil(settings.relax_max / ds.check_every))
+    k = 0
+    stable = 0.0
+    while True:
+        k += 1
+        theta = k * settings.step
+        if theta > settings.max_angle + 1e-9:
+            return math.nan, False, math.nan, stable, "max_angle"
+        s.gravity_angle = math.radians(theta)
+        sim.reset_energy_reference()
+        ref = s.pos[: s.n_mobile].copy()
+        held = 0
+        for _ in range(n_checks):
+            sim.run(every)
+            if det.displaced(s.pos, ref):
+                return theta, True, theta, stable, "displacement"
+            at_rest = sim.max_speed() < rest.rest_vmax and sim.kinetic_per_element() < rest.rest_ke
+            held = held + 1 if at_rest else 0
+            if held >= need_hold:
+                break
+        else:
+            det.displaced(s.pos, ref)
+            return theta, True, theta, stable, "moving_at_cap"
+        stable = theta
