@@ -4,6 +4,7 @@ Public API (no I/O, no study files). See SPEC §1 for the model and its interpre
 """
 
 from .collapsing import CollapseResult, CollapseSettings, collapse, flank_slope, spectral_peak
+from .compile import warm_up
 from .errors import EngineError, StepTooLarge, Unstable
 from .params import INTEGRATORS, ContactParams, RunParams
 from .preparation import METHODS, Packing, PrepareInfo, PrepareSettings, prepare, surface_profile
@@ -54,4 +55,5 @@ __all__ = [
     "tilt",
     "wall_contact",
     "wall_elements",
+    "warm_up",
 ]

@@ -122,6 +122,9 @@ class TiltResult:
         metadata=_meta("degree", "onset angle: fastest element above the speed threshold since")
     )
     theta_stable: float = field(metadata=_meta("degree", "last angle at which the pile held"))
+    theta_cumulative: float = field(
+        metadata=_meta("degree", "first angle with the threshold displacement from the start")
+    )
     n_moved: int = field(metadata=_meta("1", "elements displaced beyond the threshold"))
     fraction_moved: float = field(metadata=_meta("1", "fraction of elements displaced"))
     where_x: float = field(metadata=_meta("length", "mean x of the displaced elements"))
@@ -150,12 +153,22 @@ class AvalancheDetector:
         depth = max(1, round(settings.window / settings.check_every))
         self._history: deque[NDArray[np.float64]] = deque(maxlen=depth + 1)
         self.moved: NDArray[np.bool_] = np.zeros(n_mobile, dtype=bool)
+        self.start: NDArray[np.float64] | None = None
+
+    def cumulative(self, pos: NDArray[np.float64]) -> bool:
+        """True when enough elements moved beyond the limit since the first reset."""
+        if self.start is None:
+            return False
+        d = pos[: self.n_mobile] - self.start
+        return int(np.count_nonzero(np.hypot(d[:, 0], d[:, 1]) > self.limit)) >= self.need
 
     def reset(self, pos: NDArray[np.float64]) -> None:
         """Start over with ``pos`` as the only reference."""
         self._history.clear()
         self._history.append(pos[: self.n_mobile].copy())
         self.moved[:] = False
+        if self.start is None:
+            self.start = pos[: self.n_mobile].copy()
 
     def displaced(self, pos: NDArray[np.float64], reference: NDArray[np.float64]) -> bool:
         """Mark elements displaced beyond the limit from ``reference``; True if enough are."""
@@ -197,7 +210,7 @@ def tilt(
         out = _ramp(sim, det, settings)
     else:
         out = _steps(sim, det, settings)
-    theta_s, found, theta_onset, theta_stable, reason = out
+    theta_s, found, theta_onset, theta_stable, reason, theta_cum = out
     moved = det.moved
     pos = state.pos[: state.n_mobile]
     n_moved = int(moved.sum()) if found else 0
@@ -206,6 +219,7 @@ def tilt(
         found=int(found),
         theta_onset=theta_onset,
         theta_stable=theta_stable,
+        theta_cumulative=theta_cum,
         n_moved=n_moved,
         fraction_moved=n_moved / max(1, state.n_mobile),
         where_x=float(pos[moved, 0].mean()) if n_moved else math.nan,
@@ -218,9 +232,10 @@ def tilt(
     )
 
 
-def _ramp(
-    sim: Simulation, det: AvalancheDetector, settings: TiltSettings
-) -> tuple[float, bool, float, float, str]:
+Outcome = tuple[float, bool, float, float, str, float]
+
+
+def _ramp(sim: Simulation, det: AvalancheDetector, settings: TiltSettings) -> Outcome:
     s = sim.state
     ds = settings.detector
     dt = sim.run_params.dt
@@ -228,10 +243,13 @@ def _ramp(
     sim.gravity_rate = math.radians(settings.rate)
     det.reset(s.pos)
     onset = math.nan
+    cum = math.nan
     theta_max = math.radians(settings.max_angle)
     while s.gravity_angle < theta_max:
         theta_before = s.gravity_angle
         sim.run(every)
+        if math.isnan(cum) and det.cumulative(s.pos):
+            cum = math.degrees(s.gravity_angle)
         fast = sim.max_speed() > ds.speed
         if fast and math.isnan(onset):
             onset = math.degrees(theta_before)
@@ -240,13 +258,13 @@ def _ramp(
         if det.update(s.pos):
             theta = math.degrees(s.gravity_angle)
             stable = math.degrees(theta_before)
-            return theta, True, onset if not math.isnan(onset) else theta, stable, "displacement"
-    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle"
+            if math.isnan(onset):
+                onset = theta
+            return theta, True, onset, stable, "displacement", cum if not math.isnan(cum) else theta
+    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle", cum
 
 
-def _steps(
-    sim: Simulation, det: AvalancheDetector, settings: TiltSettings
-) -> tuple[float, bool, float, float, str]:
+def _steps(sim: Simulation, det: AvalancheDetector, settings: TiltSettings) -> Outcome:
     s = sim.state
     ds = settings.detector
     rest = settings.rest
@@ -256,24 +274,28 @@ def _steps(
     n_checks = max(1, math.ceil(settings.relax_max / ds.check_every))
     k = 0
     stable = 0.0
+    det.reset(s.pos)
+    cum = math.nan
     while True:
         k += 1
         theta = k * settings.step
         if theta > settings.max_angle + 1e-9:
-            return math.nan, False, math.nan, stable, "max_angle"
+            return math.nan, False, math.nan, stable, "max_angle", cum
         s.gravity_angle = math.radians(theta)
         sim.reset_energy_reference()
         ref = s.pos[: s.n_mobile].copy()
         held = 0
         for _ in range(n_checks):
             sim.run(every)
+            if math.isnan(cum) and det.cumulative(s.pos):
+                cum = theta
             if det.displaced(s.pos, ref):
-                return theta, True, theta, stable, "displacement"
+                return theta, True, theta, stable, "displacement", cum if cum == cum else theta
             at_rest = sim.max_speed() < rest.rest_vmax and sim.kinetic_per_element() < rest.rest_ke
             held = held + 1 if at_rest else 0
             if held >= need_hold:
                 break
         else:
             det.displaced(s.pos, ref)
-            return theta, True, theta, stable, "moving_at_cap"
+            return theta, True, theta, stable, "moving_at_cap", cum if cum == cum else theta
         stable = theta

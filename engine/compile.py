@@ -1,0 +1,45 @@
+"""Warm the Numba disk cache: compile (or load) every kernel entry point on a tiny scene.
+
+Call it once in a parent process before starting parallel workers (style §3.8: many processes
+writing the same cache entries at once is a known crash); workers then only read the cache.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .params import ContactParams, RunParams
+from .shapes import linear_nmer
+from .simulation import Simulation
+from .state import build_state
+
+
+def _tiny_state():
+    """A dimer and a monomer touching a floor element and a flat wall."""
+    shapes = [linear_nmer(2, 0.8), linear_nmer(1, 0.8)]
+    coms = np.array([[0.0, 0.75], [1.19, 0.75]])
+    walls = np.array([[0.0, 0.0], [0.8, 0.0]])
+    return build_state(shapes, coms, np.zeros(2), walls, np.zeros(2, np.int64), 1.0, 0.4,
+                       planes=np.array([[1.0, 0.0, -2.0]]))
+
+
+def warm_up() -> dict[str, float]:
+    """Compile or load every entry point; return seconds spent per (integrator, mode)."""
+    out: dict[str, float] = {}
+    contact = ContactParams()
+    for integrator in ("euler", "verlet"):
+        for label, kw in (
+            ("half", {"newton3": True}),
+            ("full", {"newton3": False}),
+            ("parallel", {"parallel": True}),
+        ):
+            t0 = time.perf_counter()
+            sim = Simulation(_tiny_state(), contact, RunParams(integrator=integrator, **kw))
+            sim.gravity_rate = 1e-4
+            sim.run(3)
+            sim.energies()
+            sim.grain_loads()
+            out[f"{integrator}/{label}"] = time.perf_counter() - t0
+    return out
