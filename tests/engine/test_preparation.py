@@ -55,17 +55,19 @@ def test_lattice_packing_is_at_rest_and_on_lattice_sites(n):
     their sites within elastic overlaps (~ load/k_g < 0.02); for every shape at least 85 % of
     the elements stay within r_g/4 of a lattice site (the detector's displacement threshold).
     """
-    pk = _small("lattice", n)
+    box = Box(width=12.8, height=12.0)  # wide enough that the wall edges are a minority
+    settings = PrepareSettings(method="lattice", n_elements=72, max_time=4000.0)
+    pk = prepare(box, linear_nmer(n, 0.8), settings=settings, seed=3)
     assert pk.info.settled == 1
     assert pk.info.max_speed < 1e-5
-    assert pk.state.n_mobile == (36 // n) * n
-    sites, _ = lattice_sites(BOX, 0.4, 12.0)
+    assert pk.state.n_mobile == (72 // n) * n
+    sites, _ = lattice_sites(box, 0.4, 12.0)
     pos = pk.state.pos[: pk.state.n_mobile]
     d = np.hypot(*(pos[:, None, :] - sites[None, :, :]).transpose(2, 0, 1)).min(axis=1)
     assert np.mean(d < 0.1) >= 0.85
     if n == 1:
         top = pos[:, 1].max() - 1.3
-        bulk = (pos[:, 0] > 1.6) & (pos[:, 0] < BOX.width - 1.6) & (pos[:, 1] < top)
+        bulk = (pos[:, 0] > 1.6) & (pos[:, 0] < box.width - 1.6) & (pos[:, 1] < top)
         assert bulk.sum() >= 8
         assert d[bulk].max() < 0.02
 
