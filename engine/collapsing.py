@@ -7,6 +7,8 @@ the right wall's elements are moved to x = box.width and the pile runs until it 
   - V_x(t) = sum of v_x over all mobile elements, every ``sample_every`` [length/time];
   - trajectory windows: element positions every ``window_every`` during ``window_length``
     after each time in ``windows`` (the paper's Fig. 3 lines);
+  - pulses: V_x minus its running mean over ``detrend_window`` (the slow slump removed); its
+    standard deviation is the pulse amplitude and its spectral peak the pulse frequency;
   - the final height profile (highest centre per column of width 2 r_g) and its slope angle:
     a least-squares line through the columns whose height lies between 20 % and 80 % of the
     profile's maximum (above the floor level), i.e. the sloped flank without the plateau and the
@@ -39,6 +41,7 @@ class CollapseSettings:
         window_length: length of each window [time].
         window_every: sampling interval inside a window [time].
         stop_at_rest: stop once the pile is at rest (rest criterion of ``rest``).
+        detrend_window: running-mean window removed from V_x before measuring pulses [time].
         rest: rest criterion (rest_vmax, rest_ke, hold, check_every of a PrepareSettings).
     """
 
@@ -48,10 +51,11 @@ class CollapseSettings:
     window_length: float = 20.0
     window_every: float = 1.0
     stop_at_rest: bool = True
+    detrend_window: float = 100.0
     rest: PrepareSettings = field(default_factory=PrepareSettings)
 
     def __post_init__(self) -> None:
-        for name in ("duration", "sample_every", "window_length", "window_every"):
+        for name in ("duration", "sample_every", "window_length", "window_every", "detrend_window"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"CollapseSettings.{name} = {v!r}; allowed: > 0")
@@ -84,8 +88,11 @@ class CollapseResult:
     window_times: tuple[float, ...] = field(metadata=_meta("time", "start of each window"))
     vx_std: float = field(metadata=_meta("length/time", "standard deviation of V_x(t)"))
     vx_max: float = field(metadata=_meta("length/time", "largest V_x(t)"))
+    vx_pulse: float = field(
+        metadata=_meta("length/time", "pulse amplitude: std of V_x minus its running mean")
+    )
     vx_peak_frequency: float = field(
-        metadata=_meta("1/time", "frequency of the largest peak of the V_x spectrum (mean removed)")
+        metadata=_meta("1/time", "frequency of the largest peak of the detrended V_x spectrum")
     )
     at_rest: int = field(metadata=_meta("1", "1 if the pile came to rest before duration"))
     collapse_time: float = field(metadata=_meta("time", "simulated time after the wall moved"))
@@ -112,6 +119,14 @@ def flank_slope(x: NDArray[np.float64], h: NDArray[np.float64], base: float) -> 
         return math.nan
     slope = np.polyfit(xx[sel], hh[sel], 1)[0]
     return float(math.degrees(math.atan(abs(slope))))
+
+
+def detrended(v: NDArray[np.float64], n_window: int) -> NDArray[np.float64]:
+    """v minus its centred running mean over n_window samples (edges: shorter windows)."""
+    n_window = max(1, min(int(n_window), v.shape[0]))
+    kernel = np.ones(n_window)
+    mean = np.convolve(v, kernel, mode="same") / np.convolve(np.ones_like(v), kernel, mode="same")
+    return v - mean
 
 
 def spectral_peak(t: NDArray[np.float64], v: NDArray[np.float64]) -> float:
@@ -182,6 +197,7 @@ def collapse(
     px, ph = surface_profile(state, contact.radius, 0.0, box.width)
     t_arr = np.array(times)
     v_arr = np.array(vx)
+    fluct = detrended(v_arr, round(settings.detrend_window / settings.sample_every))
     return CollapseResult(
         time=t_arr,
         v_x=v_arr,
@@ -192,7 +208,8 @@ def collapse(
         window_times=tuple(float(w) for w in settings.windows),
         vx_std=float(v_arr.std()),
         vx_max=float(v_arr.max()),
-        vx_peak_frequency=spectral_peak(t_arr, v_arr),
+        vx_pulse=float(fluct.std()),
+        vx_peak_frequency=spectral_peak(t_arr, fluct),
         at_rest=int(at_rest),
         collapse_time=float(done * dt),
         collapse_steps=int(sim.counters.steps),
