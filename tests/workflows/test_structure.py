@@ -18,6 +18,8 @@ import textwrap
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from structure_scenes import (
     A,
     H,
@@ -161,6 +163,31 @@ def test_surface_vacancy_exposes_the_element_below():
     # become surface too; nothing else changes
     assert r.n_surface == base.top_row.sum() - 1 + 2
     assert r.n_defects == 0
+
+
+_PROP_BASE = zigzag_crystal(m=10, rows=9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(0, _PROP_BASE.n_mobile - 1), min_size=1, max_size=3, unique=True))
+def test_defects_are_exactly_the_occupied_sites_next_to_vacancies(vac):
+    # property: for vacancies below the top row, the defects are the mobile, non-surface
+    # lattice neighbours of the vacancy set (every edge across a hole is >= sqrt(3) a: cut)
+    base = _PROP_BASE
+    vac = [v for v in vac if base.row[v] < base.row.max()]
+    if not vac:
+        return
+    rim = set()
+    for v in vac:
+        rim.update(int(k) for k in lattice_neighbours(base, v))
+    rim -= set(vac)
+    rim_pos = base.pos[sorted(k for k in rim if not base.top_row[k])]
+    r = analyze(remove_elements(base, vac))
+    scene_pos = remove_elements(base, vac).pos
+    assert r.n_surface == base.top_row.sum()
+    np.testing.assert_allclose(
+        np.sort(scene_pos[r.defect], axis=0), np.sort(rim_pos, axis=0), atol=1e-9
+    )
 
 
 # --- noise and disorder ------------------------------------------------------------------
