@@ -94,6 +94,9 @@ class CollapseResult:
     vx_peak_frequency: float = field(
         metadata=_meta("1/time", "frequency of the largest peak of the detrended V_x spectrum")
     )
+    final_pos: NDArray[np.float64] = field(
+        metadata=_meta("length", "element centres (n_mobile, 2) at the end")
+    )
     at_rest: int = field(metadata=_meta("1", "1 if the pile came to rest before duration"))
     collapse_time: float = field(metadata=_meta("time", "simulated time after the wall moved"))
     collapse_steps: int = field(metadata=_meta("1", "steps of the collapse"))
@@ -210,6 +213,7 @@ def collapse(
         vx_max=float(v_arr.max()),
         vx_pulse=float(fluct.std()),
         vx_peak_frequency=spectral_peak(t_arr, fluct),
+        final_pos=state.pos[:n_mobile].copy(),
         at_rest=int(at_rest),
         collapse_time=float(done * dt),
         collapse_steps=int(sim.counters.steps),

@@ -1,0 +1,120 @@
+"""Tilt and collapse protocols (SPEC §3) on small scenes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from engine import (
+    AvalancheDetector,
+    Box,
+    CollapseSettings,
+    DetectorSettings,
+    Packing,
+    PrepareSettings,
+    Simulation,
+    TiltSettings,
+    build_state,
+    collapse,
+    linear_nmer,
+    prepare,
+    tilt,
+)
+from engine.scene import floor_level, wall_elements
+
+MONOMER = linear_nmer(1, 0.8)
+
+
+def _pocket_packing() -> Packing:
+    """One monomer resting in the pocket between two touching floor elements."""
+    box = Box(width=8.0, height=4.0)
+    walls, wid = wall_elements(box, 0.4)
+    state = build_state([MONOMER], np.array([[4.4, floor_level(box, 0.4)]]), np.zeros(1), walls,
+                        wid, 1.0, 0.4)
+    Simulation(state).run(3000)
+    return Packing(state, box, MONOMER, 0, None)
+
+
+def test_single_monomer_escapes_its_pocket_at_the_geometric_angle():
+    """Touching floor elements make a 30° pocket; without static friction nothing holds beyond.
+
+    Quasi-static steps of 0.25°: the step to 30.0° may still hold (marginal), the next one must
+    fail. The elastic overlap under the grain's weight (~1e-4) shifts the angle by << 0.25°.
+    """
+    det = DetectorSettings(min_elements=1, min_fraction=1e-9)
+    res = tilt(_pocket_packing(), settings=TiltSettings(mode="steps", step=0.25, max_angle=35.0,
+                                                       detector=det))
+    assert res.found == 1
+    assert res.theta_stable >= 29.75
+    assert 30.0 <= res.theta_s <= 30.25
+
+
+def test_tilt_does_not_change_the_packing():
+    pk = _pocket_packing()
+    before = pk.state.pos.copy()
+    tilt(pk, settings=TiltSettings(mode="steps", step=5.0, max_angle=10.0))
+    assert np.array_equal(pk.state.pos, before)
+
+
+@pytest.fixture(scope="module")
+def small_pile() -> Packing:
+    box = Box(width=6.4, height=10.0)
+    return prepare(box, MONOMER, settings=PrepareSettings(method="lattice", n_elements=40), seed=0)
+
+
+def test_armed_detector_at_zero_tilt_reports_nothing(small_pile):
+    """A pile at rest held at theta = 0 for 2000 time units never triggers the detector."""
+    state = small_pile.state.copy()
+    sim = Simulation(state)
+    det = AvalancheDetector(DetectorSettings(), 0.4, state.n_mobile)
+    det.reset(state.pos)
+    fired = False
+    for _ in range(400):
+        sim.run(500)
+        fired |= det.update(state.pos)
+        fired |= det.cumulative(state.pos)
+    assert not fired
+
+
+def test_detector_fires_on_a_forced_displacement(small_pile):
+    settings = DetectorSettings(displacement=0.25, min_fraction=0.1, min_elements=3)
+    pos = small_pile.state.pos.copy()
+    n = small_pile.state.n_mobile
+    det = AvalancheDetector(settings, 0.4, n)
+    det.reset(pos)
+    moved = pos.copy()
+    k = math.ceil(0.1 * n)
+    moved[: k - 1, 0] += 0.11  # one element short of the fraction: no avalanche
+    assert not det.update(moved)
+    moved = pos.copy()
+    moved[:k, 0] += 0.11  # 0.11 > 0.25 r_g = 0.1 for 10 % of the elements
+    assert det.update(moved)
+    assert int(det.moved.sum()) == k
+
+
+def test_ramp_and_steps_find_the_crystal_failure(small_pile):
+    """A monomer crystal on a rough floor fails near the 30° pocket angle (SPEC §1, §7)."""
+    steps = tilt(small_pile, settings=TiltSettings(mode="steps", step=1.0, max_angle=60.0))
+    assert steps.found == 1
+    assert 26.0 <= steps.theta_s <= 34.0
+    assert steps.tilt_element_steps == steps.tilt_steps * small_pile.state.n_mobile
+
+
+def test_collapse_keeps_every_element_inside_the_box():
+    box = Box(width=19.2, height=10.0, inner_width=4.8)
+    settings = PrepareSettings(method="lattice", n_elements=40)
+    pk = prepare(box, linear_nmer(2, 0.8), settings=settings, seed=1)
+    cs = CollapseSettings(duration=400.0, windows=(10.0,), window_length=5.0)
+    res = collapse(pk, settings=cs)
+    assert res.final_pos.shape == (pk.state.n_mobile, 2)
+    assert np.all(np.isfinite(res.final_pos))
+    inside = (res.final_pos[:, 0] > 0.0) & (res.final_pos[:, 0] < box.width)
+    assert np.all(inside) and np.all(res.final_pos[:, 1] > 0.0)
+    assert np.max(res.final_pos[:, 0]) > box.inner_width  # it spread beyond the old wall
+    assert res.time.shape == res.v_x.shape
+    assert res.time[0] == 0.0 and np.all(np.diff(res.time) > 0)
+    assert res.windows[0].shape == (6, pk.state.n_mobile, 2)
+    assert np.nanmax(res.v_x) > 0.0  # the pile flows to the right once the wall is gone
+    assert res.collapse_element_steps == res.collapse_steps * pk.state.n_mobile
