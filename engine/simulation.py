@@ -290,6 +290,12 @@ class Simulation:
         v2 = np.sum(s.vel[: s.n_mobile] ** 2, axis=1)
         return float(0.5 * self.contact.mass * v2.mean()) if s.n_mobile else 0.0
 
+    def count_faster(self, speed: float) -> int:
+        """Number of mobile elements faster than ``speed`` [length/time]."""
+        s = self.state
+        v2 = np.sum(s.vel[: s.n_mobile] ** 2, axis=1)
+        return int(np.count_nonzero(v2 > speed * speed))
+
     def max_speed(self) -> float:
         """Largest mobile element speed [length/time]."""
         s = self.state

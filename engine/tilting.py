@@ -14,8 +14,11 @@ The avalanche detector (``AvalancheDetector``) is explicit and has four paramete
     the slow elastic creep of a loaded pile (creep at speed v moves v T_w, far below d* r_g),
     while a slipping block or a flowing layer moves d* r_g within T_w. In 'steps' the reference
     is the configuration at the start of the step.
-A step that is still moving (fastest element above rest_vmax) when relax_max runs out also
-counts as failed ('moving_at_cap'). The detector is checked every ``check_every`` time units and
+A step relaxes until the pile is macroscopically at rest: fewer than the detector's element
+count faster than rest_vmax and the mean kinetic energy below rest_ke, held for ``hold``. A step
+in which at least that many elements still move faster than rest_vmax when relax_max runs out
+also counts as failed ('moving_at_cap'); a few creeping surface grains do not.
+The detector is checked every ``check_every`` time units and
 the case stops at the first detection. Besides theta_s the result records the onset angle of the
 last uninterrupted stretch in which the fastest element exceeded ``speed`` (a kinetic-energy
 signal that tells how early the motion that became the avalanche began).
@@ -291,11 +294,14 @@ def _steps(sim: Simulation, det: AvalancheDetector, settings: TiltSettings) -> O
                 cum = theta
             if det.displaced(s.pos, ref):
                 return theta, True, theta, stable, "displacement", cum if cum == cum else theta
-            at_rest = sim.max_speed() < rest.rest_vmax and sim.kinetic_per_element() < rest.rest_ke
-            held = held + 1 if at_rest else 0
+            # macroscopic rest: fewer elements moving than an avalanche needs (a lone creeping
+            # surface grain does not keep the pile "moving")
+            quiet = sim.count_faster(rest.rest_vmax) < det.need
+            held = held + 1 if quiet and sim.kinetic_per_element() < rest.rest_ke else 0
             if held >= need_hold:
                 break
         else:
-            det.displaced(s.pos, ref)
-            return theta, True, theta, stable, "moving_at_cap", cum if cum == cum else theta
+            if sim.count_faster(rest.rest_vmax) >= det.need:
+                det.displaced(s.pos, ref)
+                return theta, True, theta, stable, "moving_at_cap", cum if cum == cum else theta
         stable = theta
