@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import socket
 import time
 import traceback
@@ -100,7 +101,7 @@ def _construct(cls: type, kwargs: dict[str, Any], paths: Mapping[str, str]) -> A
     except ValueError as e:
         msg = str(e)
         for attr, path in paths.items():
-            if f"{attr} =" in msg or f".{attr} " in msg:
+            if re.search(rf"(?:^|[\s.]){re.escape(attr)} =", msg):
                 allowed = msg.split("allowed:", 1)[1].strip() if "allowed:" in msg else msg
                 raise ParameterError(path, allowed) from e
         raise
@@ -485,3 +486,39 @@ def run_case(protocol: str, params: Mapping[str, Any], case_id: str, stage: Reco
                                  "long_name": "element-steps of the case's protocol"}
     rec.finished = _now()
     return rec
+
+
+# ------------------------------------------------------------------------------ cost
+def estimate_element_steps(o: CaseObjects) -> tuple[float, float]:
+    """Upper bounds on the element-steps of a case: (its preparation, its protocol).
+
+    Preparation: a lattice relaxes at most ``max_time``; a stream drop feeds n/feed_rate time
+    units (about n/2 elements present on average) then settles at most ``max_time``; a slow
+    drop may settle up to ``max_time`` after every grain. Protocol: a ramp tilt runs at most
+    max_angle/rate, a stepped tilt (max_angle/step) relaxations of relax_max, a collapse its
+    duration; 'prepare' does nothing more.
+    """
+    r = o.contact.radius
+    dt = o.run.dt
+    p = o.prepare
+    if p.fill_height is not None:
+        n = o.box.right_x * p.fill_height / (AREA_PER_ELEMENT * r * r)
+    else:
+        n = float(p.n_elements)
+    if p.method == "lattice":
+        prep = p.max_time / dt * n
+    elif p.feed == "slow":
+        prep = (n / o.aspect) * p.max_time / dt * n / 2.0
+    else:
+        prep = (n / p.feed_rate) / dt * n / 2.0 + p.max_time / dt * n
+    s = o.settings
+    if o.protocol == "tilt":
+        if getattr(s, "mode", "ramp") == "ramp":
+            proto = s.max_angle / s.rate / dt * n
+        else:
+            proto = math.ceil(s.max_angle / s.step) * s.relax_max / dt * n
+    elif o.protocol == "collapse":
+        proto = s.duration / dt * n
+    else:
+        proto = 0.0
+    return prep, proto

@@ -250,13 +250,13 @@ def parse_grid(
     axes: list[Axis] = []
     seen: dict[str, str] = {}
 
-    def resolve(key: str, shown: str) -> str | None:
+    def resolve(key: str, shown: str, spec: Any) -> str | None:
         path, why = schema.resolve_key(key)
         if path is None:
-            errors.append(StudyError(file, shown, MISSING, why))
+            errors.append(StudyError(file, shown, spec, why))
             return None
         if path in seen:
-            errors.append(StudyError(file, shown, MISSING,
+            errors.append(StudyError(file, shown, spec,
                                      f"each parameter on one axis only ({path} is already "
                                      f"varied by {seen[path]})"))
             return None
@@ -278,7 +278,7 @@ def parse_grid(
                 members: list[tuple[str, tuple[Any, ...]]] = []
                 for mkey, mspec in _flatten(members_raw, "", schema):
                     shown = f"{gkey}.{mkey}"
-                    path = resolve(mkey, shown)
+                    path = resolve(mkey, shown, mspec)
                     if path is None:
                         continue
                     vals = _values(file, shown, mspec, path, schema, errors)
@@ -296,7 +296,7 @@ def parse_grid(
             continue
         for akey, aspec in _flatten({key: spec}, "", schema):
             shown = f"grid.{akey}"
-            path = resolve(akey, shown)
+            path = resolve(akey, shown, aspec)
             if path is None:
                 continue
             vals = _values(file, shown, aspec, path, schema, errors)
@@ -365,8 +365,10 @@ def check_cases(
         out.append(Case(index, point, params, identity.case_id(objs.payload()),
                         stage_cache[skey]))
     n = len(points)
+    varied = {p: a.key + (f".{schema.dim_name(p)}" if a.zipped else "")
+              for a in grid.axes for p in a.paths}
     for (path, _v, allowed), (count, point, value) in found.items():
         where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
         scope = f" (in {count} of {n} cases, e.g. {where})" if where else ""
-        errors.append(StudyError(file, path, value, allowed + scope))
+        errors.append(StudyError(file, varied.get(path, path), value, allowed + scope))
     return out

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import StudyError, StudyErrors
+from .errors import StudyError, StudyErrors, format_value
 
 MISSING = StudyError.MISSING
 PROTOCOLS: tuple[str, ...] = ("tilt", "collapse", "prepare")
@@ -231,9 +231,33 @@ def _dataclass_params(
                                      only=sub_only)
             continue
         default = _field_default(f)
+        if kind == "str" and not choices:
+            choices = _probe_choices(cls, f.name)
         out.append(Param(f"{table}.{key}", kind, default, optional, target, f.name,
                          docs.get(f.name, ""), choices))
     return out
+
+
+def _probe_choices(cls: type, name: str) -> tuple[str, ...]:
+    """The allowed strings of a str field, read from the engine's own refusal message.
+
+    Engine dataclasses check their str fields against a tuple and say "allowed: ('a', 'b')";
+    constructing one with an impossible value (other fields at their defaults) and reading that
+    tuple keeps the engine the single source of the choices. () when it says nothing usable.
+    """
+    import ast
+
+    try:
+        cls(**{name: "\0"})
+    except (ValueError, TypeError) as e:
+        text = str(e).split("allowed:", 1)[-1].strip() if "allowed:" in str(e) else ""
+        try:
+            val = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            return ()
+        if isinstance(val, tuple | list) and val and all(isinstance(v, str) for v in val):
+            return tuple(val)
+    return ()
 
 
 def _engine() -> Any:
@@ -519,33 +543,57 @@ def _engine_message(exc: Exception) -> str:
 
 def check_objects(
     file: str, values: Mapping[str, Any], schema: Schema, given: Iterable[str],
-    errors: list[StudyError], context: str = "",
+    errors: list[StudyError], context: str = "", combined: bool = True,
 ) -> bool:
     """Build the engine objects for these values; one StudyError per offending key.
 
-    Each key in ``given`` is first tried alone (defaults elsewhere), so every bad key is named;
-    then all together, for checks that involve several keys.
+    The given values are tried together first. If the engine refuses them, each given key is
+    tried alone (defaults elsewhere) so that every key bad on its own is named; the remaining
+    keys are then tried together again, and a refusal that only a combination causes (e.g.
+    trajectory windows beyond a shortened duration) is reported on the key the engine names.
+    With ``combined`` False (other problems already found) only the single-key tries run.
 
     Returns:
         True when the engine accepts the full set of values.
     """
     from . import cases
 
+    given = [p for p in given if schema.params[p].table not in ("study", "outputs")]
     defaults = {p: (v.default if v.default is not MISSING else values[p])
                 for p, v in schema.params.items()}
-    ok = True
+    if combined and not given:
+        return _try_all(file, values, schema, errors, context)
+    if combined:
+        try:
+            cases.build_objects(values, schema, check=True)
+            return True
+        except (ValueError, TypeError):
+            pass
+    bad = []
     for path in given:
-        if schema.params[path].table in ("study", "outputs"):
-            continue
         trial = dict(defaults)
         trial[path] = values[path]
         try:
             cases.build_objects(trial, schema, check=False)
+        except cases.ParameterError as e:
+            if e.path == path:  # refused on its own (a refusal naming another key is a
+                errors.append(StudyError(file, path, values[path], e.allowed + context))
+                bad.append(path)  # combination, reported by the combined try below)
         except (ValueError, TypeError) as e:
             errors.append(StudyError(file, path, values[path], _engine_message(e) + context))
-            ok = False
-    if not ok:
-        return False
+            bad.append(path)
+    if not combined:
+        return not bad
+    rest = dict(values)
+    for path in bad:
+        rest[path] = defaults[path]
+    return _try_all(file, rest, schema, errors, context) and not bad
+
+
+def _try_all(file: str, values: Mapping[str, Any], schema: Schema, errors: list[StudyError],
+             context: str) -> bool:
+    from . import cases
+
     try:
         cases.build_objects(values, schema, check=True)
     except cases.ParameterError as e:
@@ -602,11 +650,11 @@ def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = ()
         raise StudyErrors(errors) from e
     values = check_values(file, raw, schema, errors)
     given = [p for p in schema.params if _is_given(raw, p, schema)]
-    base_ok = not errors and check_objects(file, values, schema, given, errors)
+    check_objects(file, values, schema, given, errors, combined=not errors)
     grid_raw = raw.get("grid", {})
     grid = grid_mod.parse_grid(file, grid_raw if isinstance(grid_raw, dict) else {}, schema,
                                errors)
-    if errors or not base_ok:
+    if errors:
         raise StudyErrors(errors)
     points = grid_mod.expand(grid, values, schema)
     cases = grid_mod.check_cases(file, grid, points, schema, errors)
@@ -633,8 +681,8 @@ def describe_schema(protocol: str) -> list[tuple[str, str, str, str]]:
     schema = build_schema(protocol)
     rows = []
     for p in schema.params.values():
-        d = "(required)" if p.default is MISSING else ("(engine: none)" if p.default is None
-                                                      else repr(p.default))
+        d = "(required)" if p.default is MISSING else ("(not set)" if p.default is None
+                                                      else format_value(p.default))
         if isinstance(p.default, float) and math.isfinite(p.default):
             d = f"{p.default:g}"
         rows.append((p.path, p.describe_type(), d, p.doc))

@@ -1,0 +1,292 @@
+"""The ``repose`` command: validate, run, query, plot and check the robustness of studies.
+
+Contract: ``main(argv)`` parses the arguments (argparse), runs one command and returns its exit
+code: 0 on success, 2 for a bad study file, a bad ``--set`` or a bad query (the message names
+file, key, value and what is allowed), 1 for other errors. Study problems are printed one per
+line on stderr, all of them. A run whose cases fail still exits 0: failures are results,
+recorded in the archive with their status and reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import StudyErrors
+
+DEFAULT_RATE = 1.5e7  # element-steps/s per worker, single core (SPEC §7 prototype range)
+
+
+def _study(path: str, overrides: Sequence[str]) -> object:
+    from .study import load_study
+
+    return load_study(path, overrides)
+
+
+def _add_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one value of the study by its dotted key (TOML value, e.g. "
+                        "grid.seed=[0,1]); validated like the file")
+
+
+def _default_archive(study: object) -> Path:
+    return Path("runs") / f"{study.name}.nc"  # type: ignore[attr-defined]
+
+
+def _human_time(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from . import cases
+    from .execute import default_store, default_workers
+    from .store import Store
+
+    if args.schema:
+        from .study import describe_schema
+
+        for key, kind, default, doc in describe_schema(args.schema):
+            print(f"{key:34s} {kind:28s} {default:16s} {doc}")
+        return 0
+    if not args.study:
+        print("repose validate: a study file is needed (or --schema PROTOCOL)", file=sys.stderr)
+        return 2
+    study = _study(args.study, args.overrides)
+    axes = " × ".join(f"{a.dim} ({a.size})" for a in study.grid.axes) or "(none: one case)"
+    print(f"{study.file}: study '{study.name}', protocol {study.protocol}")
+    print(f"axes: {axes}")
+    n_unique = len({c.case_id for c in study.cases})
+    print(f"{study.n_cases} cases" + (f" ({n_unique} distinct)" if n_unique != study.n_cases
+                                      else ""))
+    stages = study.stage_ids
+    prep = proto = 0.0
+    seen: set[str] = set()
+    for c in study.cases:
+        o = cases.build_objects(c.params, study.schema, check=False)
+        a, b = cases.estimate_element_steps(o)
+        proto += b
+        if c.stage_id not in seen:
+            seen.add(c.stage_id)
+            prep += a
+    archive = Path(args.output) if args.output else _default_archive(study)
+    store_root = Path(args.store) if args.store else default_store(archive)
+    done = 0
+    rate, how = DEFAULT_RATE, "assumed"
+    if (store_root / "cases").is_dir():
+        st = Store(store_root)
+        ids = st.done_ids()
+        done = sum(1 for cid in {c.case_id for c in study.cases} if cid in ids)
+        measured = st.measured_rate()
+        if measured:
+            rate, how = measured, "measured in the store"
+    workers = args.workers or default_workers()
+    total = prep + proto
+    print(f"{len(stages)} preparation stages (packings shared by the cases that differ only "
+          "after preparation)")
+    if done:
+        print(f"{done} of {n_unique} cases already finished in {store_root}")
+    print(f"estimated cost: <= {total:.3g} element-steps (preparations {prep:.3g}, "
+          f"{study.protocol} {proto:.3g}); <= {_human_time(total / rate / workers)} on "
+          f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
+          "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .execute import run_study
+
+    study = _study(args.study, args.overrides)
+    archive = Path(args.output) if args.output else _default_archive(study)
+    stream = None if args.quiet else sys.stderr
+    summary = run_study(
+        study, archive, store_root=args.store, workers=args.workers, scheduler=args.scheduler,
+        resume=args.resume, retry_failed=args.retry_failed, stream=stream,
+        command=" ".join(["repose", *sys.argv[1:]]),
+    )
+    print(f"archive: {summary.archive}")
+    print(f"{summary.n_cases} cases: {summary.n_reused} reused, {summary.n_run} run now "
+          f"({summary.n_ok} ok, {summary.n_failed} failed, {summary.n_unstable} unstable); "
+          f"{summary.n_stages_prepared} packings prepared, {summary.n_stages_reused} reused; "
+          f"{summary.elapsed:.1f} s")
+    if summary.dashboard:
+        print(f"dashboard was at {summary.dashboard}")
+    for f in summary.failures[:20]:
+        print(f"  {f}")
+    return 0
+
+
+def _where(items: Sequence[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--where {item!r}: expected AXIS=VALUE[,VALUE…]")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    from .query import format_frame, query_archive
+
+    df = query_archive(args.archive, _where(args.where), args.mean_over, args.variables)
+    sys.stdout.write(format_frame(df, args.format))
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from . import plots
+    from .archive import open_archive
+    from .query import reduce, select
+
+    ds = open_archive(args.archive)
+    ds = select(ds, _where(args.where))
+    if args.mean_over:
+        red = reduce(ds, args.mean_over, [args.var])
+        ds = red.rename({f"{args.var}_mean": args.var})
+        ds[args.var].attrs = open_archive(args.archive)[args.var].attrs
+    if args.kind == "phase":
+        ax = plots.phase_diagram(ds, args.x, args.y, args.var)
+    else:
+        ax = plots.against_axis(ds, args.x, args.var, hue=args.hue)
+    print(plots.save(ax, args.output))
+    return 0
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from . import robustness
+    from .archive import open_archive
+    from .query import select
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    variables = args.var or [v for v in ("theta_s", "p_d") if v in ds.data_vars]
+    if not variables:
+        print("repose robustness: no theta_s or p_d in the archive; give --var",
+              file=sys.stderr)
+        return 2
+    reports = [robustness.analyze(ds, v, alpha=args.alpha) for v in variables]
+    if args.format == "json":
+        print(json.dumps([r.to_dict() for r in reports], indent=1))
+    else:
+        print(robustness.format_report(reports), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``repose`` (subcommands validate, run, query, plot, robustness)."""
+    p = argparse.ArgumentParser(prog="repose", description="Parameter studies of the granular "
+                                "model of Olson et al.: study files in, netCDF archives out.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    v = sub.add_parser("validate", help="check a study file; print cases and estimated cost")
+    v.add_argument("study", nargs="?", help="study file (TOML)")
+    _add_set(v)
+    v.add_argument("-o", "--output", help="archive the run would write (locates the store)")
+    v.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    v.add_argument("--workers", type=int, help="workers for the time estimate")
+    v.add_argument("--schema", metavar="PROTOCOL", choices=("tilt", "collapse", "prepare"),
+                   help="print every key of a study with this protocol, with type and default")
+    v.set_defaults(func=cmd_validate)
+
+    r = sub.add_parser("run", help="run what is missing of a study and write its archive")
+    r.add_argument("study", help="study file (TOML)")
+    r.add_argument("-o", "--output", help="archive (default runs/<study name>.nc)")
+    r.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one "
+                   "per core; 0: run here without dask)")
+    r.add_argument("--scheduler", help="address of an existing dask scheduler (tcp://…)")
+    r.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    r.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="skip cases already finished in the store (default; --no-resume "
+                        "re-runs and replaces them)")
+    r.add_argument("--retry-failed", action="store_true",
+                   help="also re-run cases recorded as failed or unstable")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    _add_set(r)
+    r.set_defaults(func=cmd_run)
+
+    q = sub.add_parser("query", help="select, reduce and print an archive")
+    q.add_argument("archive")
+    q.add_argument("variables", nargs="*", metavar="VAR", help="result variables (default: "
+                   "theta_s, p_d, … where present)")
+    q.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                   help="keep cases with this coordinate value (V1,V2 for several)")
+    q.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
+                   help="average over this axis (mean, std, count)")
+    q.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    q.set_defaults(func=cmd_query)
+
+    pl = sub.add_parser("plot", help="figures of an archive (PNG or PDF)")
+    psub = pl.add_subparsers(dest="kind", required=True)
+    for kind, text in (("phase", "heat map of the seed mean over two axes"),
+                       ("line", "a variable against one axis with error bars")):
+        k = psub.add_parser(kind, help=text)
+        k.add_argument("archive")
+        k.add_argument("--x", required=True, help="axis along x")
+        if kind == "phase":
+            k.add_argument("--y", required=True, help="axis along y")
+        else:
+            k.add_argument("--hue", help="one line per value of this axis")
+        k.add_argument("--var", default="theta_s", help="variable (default theta_s)")
+        k.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+        k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
+                       help="average these axes first (not the seed axis: it is the spread)")
+        k.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+        k.set_defaults(func=cmd_plot)
+
+    rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
+    rb.add_argument("archive")
+    rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
+    rb.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    rb.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
+    rb.add_argument("--format", choices=("table", "json"), default="table")
+    rb.set_defaults(func=cmd_robustness)
+
+    try:
+        from . import bench
+    except ImportError:
+        bench = None
+    if bench is not None and hasattr(bench, "add_engine_parser"):
+        bench.add_engine_parser(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``repose`` console script; returns the exit code."""
+    from .plots import PlotError
+    from .query import QueryError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except StudyErrors as e:
+        for err in e.errors:
+            print(str(err), file=sys.stderr)
+        print(f"{len(e.errors)} problem(s); nothing was run", file=sys.stderr)
+        return 2
+    except (QueryError, PlotError) as e:
+        print(f"repose {args.command}: {e}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as e:
+        print(f"repose {args.command}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; finished cases are in the store, run again to resume",
+              file=sys.stderr)
+        return 130
+    except ValueError as e:
+        print(f"repose {args.command}: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

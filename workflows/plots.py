@@ -1,0 +1,167 @@
+"""Figures of an archive: Θs phase diagrams and Θs against one axis (matplotlib, lazily).
+
+Contract: each function takes an archive Dataset (or a selection of one), reduces the seed axis
+itself (mean, and the standard deviation as the spread, ddof = 1) and draws into ``ax`` (a new
+figure when None), returning the Axes (freud style). Every axis other than the ones drawn and
+the seed axis must have been reduced or selected first (``query.select``/``query.reduce``), or
+the function says which remain. ``save`` writes PNG or PDF by the file's extension.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMATS = (".png", ".pdf")
+
+
+class PlotError(ValueError):
+    """A figure that does not fit the archive (unknown axis, axes left unreduced)."""
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf") and not _interactive():
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _interactive() -> bool:
+    import sys
+
+    return hasattr(sys, "ps1")
+
+
+def _seed_stats(ds: Any, var: str, keep: Sequence[str], seed_dim: str) -> tuple[Any, Any, Any]:
+    if var not in ds.data_vars:
+        raise PlotError(f"variable {var!r} is not in the archive; allowed: "
+                        + ", ".join(map(str, ds.data_vars)))
+    da = ds[var]
+    for d in keep:
+        if d not in da.dims:
+            raise PlotError(f"axis {d!r} is not a dimension of {var}; allowed: "
+                            + ", ".join(str(x) for x in da.dims if x != seed_dim))
+    left = [str(d) for d in da.dims if d not in keep and d != seed_dim]
+    if left:
+        raise PlotError(
+            "axes " + ", ".join(left) + " are neither drawn nor averaged; select a value "
+            "(--where AXIS=VALUE) or average them (--mean-over AXIS)")
+    if seed_dim in da.dims:
+        mean = da.mean(seed_dim, skipna=True)
+        n = da.notnull().sum(seed_dim)
+        std = da.std(seed_dim, skipna=True, ddof=1).where(n > 1)
+    else:
+        mean, std, n = da, da * np.nan, da.notnull().astype(int)
+    return mean.transpose(*keep), std.transpose(*keep), n.transpose(*keep)
+
+
+def _label(ds: Any, name: str) -> str:
+    if name in ds.coords or name in ds.data_vars:
+        a = ds[name].attrs
+        units = a.get("units", "")
+        base = name
+        return f"{base} [{units}]" if units and units != "1" else base
+    return name
+
+
+def _ticks(values: np.ndarray) -> list[str]:
+    out = []
+    for v in values.tolist():
+        out.append(f"{v:.4g}" if isinstance(v, float) else str(v))
+    return out
+
+
+def phase_diagram(
+    ds: Any, x: str, y: str, var: str = "theta_s", seed_dim: str = "seed", ax: Any = None,
+    annotate: bool = True, cmap: str = "viridis",
+) -> Any:
+    """Heat map of the seed mean of ``var`` over two axes; each cell shows mean ± std.
+
+    Cells are drawn on an index grid labelled with the coordinate values, so categorical and
+    logarithmic axes look the same as linear ones; a cell with no finite case is blank.
+    Returns the Axes.
+    """
+    plt = _pyplot()
+    mean, std, n = _seed_stats(ds, var, [y, x], seed_dim)
+    if ax is None:
+        _fig, ax = plt.subplots(figsize=(1.2 + 1.1 * mean.sizes[x], 1.0 + 0.8 * mean.sizes[y]))
+    m = np.asarray(mean.values, dtype=float)
+    img = ax.imshow(np.ma.masked_invalid(m), origin="lower", aspect="auto", cmap=cmap)
+    cb = ax.figure.colorbar(img, ax=ax)
+    cb.set_label(f"{_label(ds, var)}, mean over {seed_dim}")
+    ax.set_xticks(range(mean.sizes[x]), _ticks(np.asarray(mean[x].values)))
+    ax.set_yticks(range(mean.sizes[y]), _ticks(np.asarray(mean[y].values)))
+    ax.set_xlabel(_label(ds, x))
+    ax.set_ylabel(_label(ds, y))
+    s = np.asarray(std.values, dtype=float)
+    cnt = np.asarray(n.values)
+    if annotate:
+        finite = m[np.isfinite(m)]
+        mid = float(np.mean([finite.min(), finite.max()])) if finite.size else 0.0
+        for i in range(m.shape[0]):
+            for j in range(m.shape[1]):
+                if not math.isfinite(m[i, j]):
+                    ax.text(j, i, f"n={int(cnt[i, j])}", ha="center", va="center",
+                            fontsize=7, color="0.4")
+                    continue
+                spread = f"±{s[i, j]:.2g}" if math.isfinite(s[i, j]) else "±?"
+                ax.text(j, i, f"{m[i, j]:.3g}\n{spread}\nn={int(cnt[i, j])}", ha="center",
+                        va="center", fontsize=7,
+                        color="white" if m[i, j] < mid else "black")
+    ax.set_title(f"{var}: mean ± std over {seed_dim}")
+    return ax
+
+
+def against_axis(
+    ds: Any, x: str, var: str = "theta_s", hue: str | None = None, seed_dim: str = "seed",
+    ax: Any = None,
+) -> Any:
+    """``var`` against one axis: seed mean with ± std error bars, one line per ``hue`` value.
+
+    A categorical ``x`` (strings) is drawn at equally spaced positions. Returns the Axes.
+    """
+    plt = _pyplot()
+    keep = [x] if hue is None else [hue, x]
+    mean, std, _n = _seed_stats(ds, var, keep, seed_dim)
+    if ax is None:
+        _fig, ax = plt.subplots(figsize=(5, 3.6))
+    xv = np.asarray(mean[x].values)
+    pos = xv.astype(float) if xv.dtype.kind in "fiu" else np.arange(xv.size, dtype=float)
+    groups = [(None, mean, std)] if hue is None else [
+        (h, mean.isel({hue: i}), std.isel({hue: i})) for i, h in
+        enumerate(np.asarray(mean[hue].values).tolist())]
+    for h, m, s in groups:
+        ax.errorbar(pos, np.asarray(m.values, float), yerr=np.asarray(s.values, float),
+                    marker="o", capsize=3, label=None if h is None else f"{hue} = {h}")
+    if xv.dtype.kind not in "fiu":
+        ax.set_xticks(pos, _ticks(xv))
+    ax.set_xlabel(_label(ds, x))
+    ax.set_ylabel(_label(ds, var))
+    ax.set_title(f"{var}: mean ± std over {seed_dim}")
+    if hue is not None:
+        ax.legend(fontsize=8)
+    return ax
+
+
+def save(ax: Any, path: str | Path) -> Path:
+    """Save the Axes' figure as PNG or PDF (by extension) and close it.
+
+    Raises:
+        PlotError: another extension.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in FORMATS:
+        raise PlotError(f"-o {path}: allowed extensions: {', '.join(FORMATS)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = ax.figure
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    _pyplot().close(fig)
+    return path
