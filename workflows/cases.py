@@ -100,10 +100,12 @@ def _construct(cls: type, kwargs: dict[str, Any], paths: Mapping[str, str]) -> A
         return cls(**kwargs)
     except ValueError as e:
         msg = str(e)
-        for attr, path in paths.items():
-            if re.search(rf"(?:^|[\s.]){re.escape(attr)} =", msg):
-                allowed = msg.split("allowed:", 1)[1].strip() if "allowed:" in msg else msg
-                raise ParameterError(path, allowed) from e
+        # the key the message names first ("Box.inner_width = 12.0; allowed: … width = 10")
+        hits = [(m.start(), path) for attr, path in paths.items()
+                if (m := re.search(rf"(?:^|[\s.]){re.escape(attr)} =", msg))]
+        if hits:
+            allowed = msg.split("allowed:", 1)[1].strip() if "allowed:" in msg else msg
+            raise ParameterError(min(hits)[1], allowed) from e
         raise
 
 

@@ -358,11 +358,11 @@ def build_schema(protocol: str) -> Schema:
     if cls_name is not None:
         settings_class = getattr(eng, cls_name, None)
         if settings_class is None:
+            available = ", ".join(
+                p for p, c in PROTOCOL_SETTINGS.items() if c is None or hasattr(eng, c))
             raise ValueError(
-                f"protocol = {protocol!r} needs engine.{cls_name}, which this engine does not "
-                f"provide yet; allowed: " + ", ".join(
-                    p for p, c in PROTOCOL_SETTINGS.items() if c is None or hasattr(eng, c))
-            )
+                f"protocol = {protocol!r}; allowed: {available} (this engine has no "
+                f"engine.{cls_name})")
         params += _dataclass_params(settings_class, "protocol", "protocol")
     params += [
         Param("outputs.structure", "bool", False, False, "outputs", "structure",
@@ -582,12 +582,9 @@ def check_objects(
         except (ValueError, TypeError) as e:
             errors.append(StudyError(file, path, values[path], _engine_message(e) + context))
             bad.append(path)
-    if not combined:
-        return not bad
-    rest = dict(values)
-    for path in bad:
-        rest[path] = defaults[path]
-    return _try_all(file, rest, schema, errors, context) and not bad
+    if not combined or bad:
+        return not bad  # combinations are judged once every key is acceptable on its own
+    return _try_all(file, values, schema, errors, context)
 
 
 def _try_all(file: str, values: Mapping[str, Any], schema: Schema, errors: list[StudyError],
