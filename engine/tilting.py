@@ -15,9 +15,10 @@ The avalanche detector (``AvalancheDetector``) is explicit and has four paramete
     while a slipping block or a flowing layer moves d* r_g within T_w. In 'steps' the reference
     is the configuration at the start of the step.
 A step relaxes until the pile is macroscopically at rest: fewer than the detector's element
-count faster than rest_vmax and the mean kinetic energy below rest_ke, held for ``hold``. A step
-in which at least that many elements still move faster than rest_vmax when relax_max runs out
-also counts as failed ('moving_at_cap'); a few creeping surface grains do not.
+count faster than rest_vmax and the mean kinetic energy below rest_ke, held for ``hold``, or until
+relax_max. With ``moving_at_cap`` set, a step in which at least that many elements still move
+faster than rest_vmax when relax_max runs out also counts as failed ('moving_at_cap'); by default
+it does not (slow creep is not an avalanche), but the angle where it first happens is recorded.
 The detector is checked every ``check_every`` time units and
 the case stops at the first detection. Besides theta_s the result records the onset angle of the
 last uninterrupted stretch in which the fastest element exceeded ``speed`` (a kinetic-energy
@@ -52,6 +53,8 @@ class DetectorSettings:
         window: T_w, look-back time of the ramp reference [time].
         speed: speed threshold of the onset signal [length/time].
         check_every: detector interval [time].
+        moving_at_cap: also fail a quasi-static step that still has the detector's element
+            count moving faster than rest_vmax when relax_max runs out.
     """
 
     displacement: float = 0.25
@@ -60,6 +63,7 @@ class DetectorSettings:
     window: float = 50.0
     speed: float = 1e-4
     check_every: float = 5.0
+    moving_at_cap: bool = False
 
     def __post_init__(self) -> None:
         for name in ("displacement", "min_fraction", "window", "speed", "check_every"):
@@ -92,7 +96,7 @@ class TiltSettings:
             of a PrepareSettings).
     """
 
-    mode: str = "ramp"
+    mode: str = "steps"
     rate: float = 1e-3
     step: float = 0.5
     relax_max: float = 500.0
@@ -115,9 +119,14 @@ def _meta(units: str, long_name: str) -> dict[str, str]:
     return {"units": units, "long_name": long_name}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TiltResult:
-    """What the tilt protocol found (archived per case)."""
+    """What the tilt protocol found (archived per case).
+
+    Besides theta_s (the detector's answer) it keeps a history, one row per quasi-static step
+    or per ramp check, from which other definitions of Theta_s can be read off the same run
+    (they are valid up to the angle where the run stopped).
+    """
 
     theta_s: float = field(metadata=_meta("degree", "maximum angle of stability (first avalanche)"))
     found: int = field(metadata=_meta("1", "1 if an avalanche was detected before max_angle"))
@@ -128,11 +137,30 @@ class TiltResult:
     theta_cumulative: float = field(
         metadata=_meta("degree", "first angle with the threshold displacement from the start")
     )
+    theta_small: float = field(
+        metadata=_meta("degree", "first angle with the fraction displaced by a quarter threshold")
+    )
+    theta_moving: float = field(
+        metadata=_meta("degree", "first angle with the element count still moving (rest_vmax)")
+    )
     n_moved: int = field(metadata=_meta("1", "elements displaced beyond the threshold"))
     fraction_moved: float = field(metadata=_meta("1", "fraction of elements displaced"))
     where_x: float = field(metadata=_meta("length", "mean x of the displaced elements"))
     where_y: float = field(metadata=_meta("length", "mean y of the displaced elements"))
     reason: str = field(metadata=_meta("", "what fired: displacement, moving_at_cap, max_angle"))
+    history_theta: NDArray[np.float64] = field(metadata=_meta("degree", "tilt angle of each row"))
+    history_fraction: NDArray[np.float64] = field(
+        metadata=_meta("1", "fraction displaced beyond the threshold from the reference")
+    )
+    history_fraction_small: NDArray[np.float64] = field(
+        metadata=_meta("1", "fraction displaced beyond a quarter of the threshold")
+    )
+    history_moving: NDArray[np.float64] = field(
+        metadata=_meta("1", "fraction of elements faster than rest_vmax")
+    )
+    history_ke: NDArray[np.float64] = field(
+        metadata=_meta("mass length^2/time^2", "kinetic energy per element")
+    )
     tilt_time: float = field(metadata=_meta("time", "simulated time of the tilt"))
     tilt_steps: int = field(metadata=_meta("1", "steps of the tilt"))
     tilt_element_steps: float = field(metadata=_meta("1", "element-steps of the tilt"))
@@ -156,27 +184,32 @@ class AvalancheDetector:
         depth = max(1, round(settings.window / settings.check_every))
         self._history: deque[NDArray[np.float64]] = deque(maxlen=depth + 1)
         self.moved: NDArray[np.bool_] = np.zeros(n_mobile, dtype=bool)
+        self.distance: NDArray[np.float64] = np.zeros(n_mobile)
         self.start: NDArray[np.float64] | None = None
+
+    def _distance(self, pos: NDArray[np.float64], reference: NDArray[np.float64]) -> NDArray:
+        d = pos[: self.n_mobile] - reference
+        return np.hypot(d[:, 0], d[:, 1])
 
     def cumulative(self, pos: NDArray[np.float64]) -> bool:
         """True when enough elements moved beyond the limit since the first reset."""
         if self.start is None:
             return False
-        d = pos[: self.n_mobile] - self.start
-        return int(np.count_nonzero(np.hypot(d[:, 0], d[:, 1]) > self.limit)) >= self.need
+        return int(np.count_nonzero(self._distance(pos, self.start) > self.limit)) >= self.need
 
     def reset(self, pos: NDArray[np.float64]) -> None:
         """Start over with ``pos`` as the only reference."""
         self._history.clear()
         self._history.append(pos[: self.n_mobile].copy())
         self.moved[:] = False
+        self.distance[:] = 0.0
         if self.start is None:
             self.start = pos[: self.n_mobile].copy()
 
     def displaced(self, pos: NDArray[np.float64], reference: NDArray[np.float64]) -> bool:
         """Mark elements displaced beyond the limit from ``reference``; True if enough are."""
-        d = pos[: self.n_mobile] - reference
-        self.moved = np.hypot(d[:, 0], d[:, 1]) > self.limit
+        self.distance = self._distance(pos, reference)
+        self.moved = self.distance > self.limit
         return int(self.moved.sum()) >= self.need
 
     def update(self, pos: NDArray[np.float64]) -> bool:
@@ -187,6 +220,39 @@ class AvalancheDetector:
         fired = self.displaced(pos, self._history[0])
         self._history.append(pos[: self.n_mobile].copy())
         return fired
+
+    def fractions(self) -> tuple[float, float]:
+        """Fractions displaced beyond the limit and beyond a quarter of it, at the last check."""
+        n = max(1, self.n_mobile)
+        return (float(np.count_nonzero(self.distance > self.limit)) / n,
+                float(np.count_nonzero(self.distance > 0.25 * self.limit)) / n)
+
+
+class _History:
+    """Rows of the tilt history and the angles at which secondary criteria first held."""
+
+    def __init__(self, need: int, n_mobile: int) -> None:
+        self.rows: list[tuple[float, float, float, float, float]] = []
+        self.need_fraction = need / max(1, n_mobile)
+        self.cumulative = math.nan
+        self.small = math.nan
+        self.moving = math.nan
+
+    def add(self, theta: float, det: AvalancheDetector, sim: Simulation, rest_vmax: float,
+            moving_counts: bool = True) -> None:
+        big, small = det.fractions()
+        moving = sim.count_faster(rest_vmax) / max(1, det.n_mobile)
+        self.rows.append((theta, big, small, moving, sim.kinetic_per_element()))
+        if math.isnan(self.small) and small >= self.need_fraction:
+            self.small = theta
+        if moving_counts and math.isnan(self.moving) and moving >= self.need_fraction:
+            self.moving = theta
+        if math.isnan(self.cumulative) and det.cumulative(sim.state.pos):
+            self.cumulative = theta
+
+    def arrays(self) -> list[NDArray[np.float64]]:
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 5)
+        return [a[:, k].copy() for k in range(5)]
 
 
 def tilt(
@@ -207,27 +273,35 @@ def tilt(
     state.gravity_angle = 0.0
     sim = Simulation(state, contact, run)
     det = AvalancheDetector(settings.detector, contact.radius, state.n_mobile)
+    hist = _History(det.need, state.n_mobile)
     t0 = _time.perf_counter()
     time0 = state.time
     if settings.mode == "ramp":
-        out = _ramp(sim, det, settings)
+        theta_s, found, theta_onset, theta_stable, reason = _ramp(sim, det, hist, settings)
     else:
-        out = _steps(sim, det, settings)
-    theta_s, found, theta_onset, theta_stable, reason, theta_cum = out
+        theta_s, found, theta_onset, theta_stable, reason = _steps(sim, det, hist, settings)
     moved = det.moved
     pos = state.pos[: state.n_mobile]
     n_moved = int(moved.sum()) if found else 0
+    h_theta, h_big, h_small, h_moving, h_ke = hist.arrays()
     return TiltResult(
         theta_s=theta_s,
         found=int(found),
         theta_onset=theta_onset,
         theta_stable=theta_stable,
-        theta_cumulative=theta_cum,
+        theta_cumulative=hist.cumulative,
+        theta_small=hist.small,
+        theta_moving=hist.moving,
         n_moved=n_moved,
         fraction_moved=n_moved / max(1, state.n_mobile),
         where_x=float(pos[moved, 0].mean()) if n_moved else math.nan,
         where_y=float(pos[moved, 1].mean()) if n_moved else math.nan,
         reason=reason,
+        history_theta=h_theta,
+        history_fraction=h_big,
+        history_fraction_small=h_small,
+        history_moving=h_moving,
+        history_ke=h_ke,
         tilt_time=float(state.time - time0),
         tilt_steps=int(sim.counters.steps),
         tilt_element_steps=float(sim.counters.element_steps),
@@ -235,73 +309,73 @@ def tilt(
     )
 
 
-Outcome = tuple[float, bool, float, float, str, float]
+Outcome = tuple[float, bool, float, float, str]
 
 
-def _ramp(sim: Simulation, det: AvalancheDetector, settings: TiltSettings) -> Outcome:
+def _ramp(sim: Simulation, det: AvalancheDetector, hist: _History,
+          settings: TiltSettings) -> Outcome:
     s = sim.state
     ds = settings.detector
-    dt = sim.run_params.dt
-    every = max(1, round(ds.check_every / dt))
+    rest_vmax = settings.rest.rest_vmax
+    every = max(1, round(ds.check_every / sim.run_params.dt))
     sim.gravity_rate = math.radians(settings.rate)
     det.reset(s.pos)
     onset = math.nan
-    cum = math.nan
     theta_max = math.radians(settings.max_angle)
     while s.gravity_angle < theta_max:
         theta_before = s.gravity_angle
         sim.run(every)
-        if math.isnan(cum) and det.cumulative(s.pos):
-            cum = math.degrees(s.gravity_angle)
         fast = sim.max_speed() > ds.speed
         if fast and math.isnan(onset):
             onset = math.degrees(theta_before)
         elif not fast:
             onset = math.nan
-        if det.update(s.pos):
-            theta = math.degrees(s.gravity_angle)
-            stable = math.degrees(theta_before)
-            if math.isnan(onset):
-                onset = theta
-            return theta, True, onset, stable, "displacement", cum if not math.isnan(cum) else theta
-    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle", cum
+        fired = det.update(s.pos)
+        theta = math.degrees(s.gravity_angle)
+        hist.add(theta, det, sim, rest_vmax)
+        if fired:
+            return theta, True, onset if onset == onset else theta, math.degrees(theta_before), (
+                "displacement")
+    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle"
 
 
-def _steps(sim: Simulation, det: AvalancheDetector, settings: TiltSettings) -> Outcome:
+def _steps(sim: Simulation, det: AvalancheDetector, hist: _History,
+           settings: TiltSettings) -> Outcome:
     s = sim.state
     ds = settings.detector
     rest = settings.rest
-    dt = sim.run_params.dt
-    every = max(1, round(ds.check_every / dt))
+    every = max(1, round(ds.check_every / sim.run_params.dt))
     need_hold = max(1, math.ceil(rest.hold / ds.check_every))
     n_checks = max(1, math.ceil(settings.relax_max / ds.check_every))
     k = 0
     stable = 0.0
     det.reset(s.pos)
-    cum = math.nan
     while True:
         k += 1
         theta = k * settings.step
         if theta > settings.max_angle + 1e-9:
-            return math.nan, False, math.nan, stable, "max_angle", cum
+            return math.nan, False, math.nan, stable, "max_angle"
         s.gravity_angle = math.radians(theta)
         sim.reset_energy_reference()
         ref = s.pos[: s.n_mobile].copy()
         held = 0
+        fired = False
+        capped = True
         for _ in range(n_checks):
             sim.run(every)
-            if math.isnan(cum) and det.cumulative(s.pos):
-                cum = theta
             if det.displaced(s.pos, ref):
-                return theta, True, theta, stable, "displacement", cum if cum == cum else theta
+                fired = True
+                break
             # macroscopic rest: fewer elements moving than an avalanche needs (a lone creeping
             # surface grain does not keep the pile "moving")
             quiet = sim.count_faster(rest.rest_vmax) < det.need
             held = held + 1 if quiet and sim.kinetic_per_element() < rest.rest_ke else 0
             if held >= need_hold:
+                capped = False
                 break
-        else:
-            if sim.count_faster(rest.rest_vmax) >= det.need:
-                det.displaced(s.pos, ref)
-                return theta, True, theta, stable, "moving_at_cap", cum if cum == cum else theta
+        hist.add(theta, det, sim, rest.rest_vmax, moving_counts=capped or fired)
+        if fired:
+            return theta, True, theta, stable, "displacement"
+        if capped and ds.moving_at_cap and sim.count_faster(rest.rest_vmax) >= det.need:
+            return theta, True, theta, stable, "moving_at_cap"
         stable = theta

@@ -41,9 +41,10 @@ def test_single_monomer_escapes_its_pocket_at_the_geometric_angle():
     """Touching floor elements make a 30° pocket; without static friction nothing holds beyond.
 
     Quasi-static steps of 0.25°: the step to 30.0° may still hold (marginal), the next one must
-    fail. The elastic overlap under the grain's weight (~1e-4) shifts the angle by << 0.25°.
+    fail; "escape" is the grain not coming back to rest within relax_max (moving_at_cap), since
+    just above the pocket angle it hops on slowly. The elastic overlap under the grain's weight (~1e-4) shifts the angle by << 0.25°.
     """
-    det = DetectorSettings(min_elements=1, min_fraction=1e-9)
+    det = DetectorSettings(min_elements=1, min_fraction=1e-9, moving_at_cap=True)
     res = tilt(_pocket_packing(), settings=TiltSettings(mode="steps", step=0.25, max_angle=35.0,
                                                        detector=det))
     assert res.found == 1
@@ -94,12 +95,20 @@ def test_detector_fires_on_a_forced_displacement(small_pile):
     assert int(det.moved.sum()) == k
 
 
-def test_ramp_and_steps_find_the_crystal_failure(small_pile):
-    """A monomer crystal on a rough floor fails near the 30° pocket angle (SPEC §1, §7)."""
-    steps = tilt(small_pile, settings=TiltSettings(mode="steps", step=1.0, max_angle=60.0))
-    assert steps.found == 1
-    assert 26.0 <= steps.theta_s <= 34.0
-    assert steps.tilt_element_steps == steps.tilt_steps * small_pile.state.n_mobile
+def test_crystal_starts_slipping_near_the_pocket_angle(small_pile):
+    """A monomer crystal on a rough floor starts to slip near the 30° pocket angle (SPEC §1, §7).
+
+    In a box filled wall to wall the walls arrest the slipping block, so the displacement
+    criterion fires later; the slip itself shows as a macroscopic number of elements still moving
+    when a step's relaxation runs out (theta_moving).
+    """
+    res = tilt(small_pile, settings=TiltSettings(mode="steps", step=1.0, max_angle=60.0))
+    assert res.found == 1
+    assert 26.0 <= res.theta_moving <= 32.0
+    assert res.theta_moving < res.theta_s <= 60.0
+    assert res.history_theta.shape == res.history_fraction.shape
+    assert res.history_theta[-1] == res.theta_s
+    assert res.tilt_element_steps == res.tilt_steps * small_pile.state.n_mobile
 
 
 def test_collapse_keeps_every_element_inside_the_box():
