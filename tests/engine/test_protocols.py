@@ -42,7 +42,8 @@ def test_single_monomer_escapes_its_pocket_at_the_geometric_angle():
 
     Quasi-static steps of 0.25°: the step to 30.0° may still hold (marginal), the next one must
     fail; "escape" is the grain not coming back to rest within relax_max (moving_at_cap), since
-    just above the pocket angle it hops on slowly. The elastic overlap under the grain's weight (~1e-4) shifts the angle by << 0.25°.
+    just above the pocket angle it hops on slowly. The elastic overlap under the grain's weight
+    (~1e-4) shifts the angle by << 0.25°.
     """
     det = DetectorSettings(min_elements=1, min_fraction=1e-9, moving_at_cap=True)
     res = tilt(_pocket_packing(), settings=TiltSettings(mode="steps", step=0.25, max_angle=35.0,
