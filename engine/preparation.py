@@ -13,6 +13,10 @@ pockets; n-mers along one of the three lattice directions, chosen at random amon
 on free sites, sites scanned bottom-up, left to right; a site no grain fits stays vacant.
 Then the packing relaxes under gravity.
 
+Shaking (optional, both): once at rest, the box (every lining element) moves vertically as
+y = A sin(2 pi f t) for a number of periods, as the experiment shook its cell before tilting;
+then the pile settles again.
+
 Rest (both): the fastest element slower than ``rest_vmax`` and the mean kinetic energy per
 element below ``rest_ke``, both held for ``hold`` time units, checked every ``check_every``
 time units. A preparation that has not come to rest by ``max_time`` is returned with
@@ -55,6 +59,10 @@ class PrepareSettings:
         hold: time the rest criterion must hold [time].
         check_every: interval of the rest checks [time].
         max_time: give up settling after this much time in a settling phase [time].
+        shake_cycles: after settling, shake the box vertically for this many periods, then
+            settle again (0: no shaking; the experiment shook its cell briefly).
+        shake_amplitude: vertical amplitude A of the box motion y = A sin(2 pi f t) [length].
+        shake_frequency: f [1/time]; the peak acceleration is A (2 pi f)^2 (2.5 g by default).
     """
 
     method: str = "drop"
@@ -67,6 +75,9 @@ class PrepareSettings:
     hold: float = 10.0
     check_every: float = 5.0
     max_time: float = 20000.0
+    shake_cycles: int = 0
+    shake_amplitude: float = 0.4
+    shake_frequency: float = 0.02
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -77,7 +88,12 @@ class PrepareSettings:
             raise ValueError(
                 f"PrepareSettings.n_elements = {self.n_elements!r}; allowed: an integer >= 1"
             )
-        for name in ("feed_rate", "rest_vmax", "rest_ke", "hold", "check_every", "max_time"):
+        if int(self.shake_cycles) != self.shake_cycles or self.shake_cycles < 0:
+            raise ValueError(
+                f"PrepareSettings.shake_cycles = {self.shake_cycles!r}; allowed: an integer >= 0"
+            )
+        for name in ("feed_rate", "rest_vmax", "rest_ke", "hold", "check_every", "max_time",
+                     "shake_amplitude", "shake_frequency"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PrepareSettings.{name} = {v!r}; allowed: > 0")
@@ -264,6 +280,36 @@ def _run_to_rest(sim: Simulation, settings: PrepareSettings, max_time: float) ->
     return False
 
 
+def _shake(sim: Simulation, settings: PrepareSettings) -> None:
+    """Move every wall element as y = y0 + A sin(2 pi f t) for shake_cycles periods.
+
+    The wall velocity is constant within each 1/40 of a period and equal to the chord of the
+    sine over it, so the walls are exactly back at y0 after every period.
+    """
+    s = sim.state
+    if s.planes.shape[0]:
+        raise ValueError("shake: a smooth (flat) floor cannot be shaken; allowed: floor = 'rough'")
+    dt = sim.run_params.dt
+    per_period = 40
+    chunk = max(1, round(1.0 / (settings.shake_frequency * per_period * dt)))
+    walls = slice(s.n_mobile, s.n_elem)
+    y0 = s.pos[walls, 1].copy()
+    w = 2.0 * math.pi * settings.shake_frequency
+    a = settings.shake_amplitude
+    sim.move_walls = True
+    t = 0.0
+    for _ in range(int(settings.shake_cycles) * per_period):
+        t1 = t + chunk * dt
+        s.vel[walls, 1] = a * (math.sin(w * t1) - math.sin(w * t)) / (t1 - t)
+        sim.run(chunk)
+        t = t1
+    s.vel[walls] = 0.0
+    s.pos[walls, 1] = y0 + a * math.sin(w * t)
+    sim.move_walls = False
+    sim.reset_energy_reference()
+    sim.rebuild()
+
+
 def surface_profile(
     state: State, radius: float, x_lo: float, x_hi: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -368,6 +414,9 @@ def prepare(
                             planes)
         sim = Simulation(state, contact, run)
         settled = _run_to_rest(sim, settings, settings.max_time)
+        if settings.shake_cycles:
+            _shake(sim, settings)
+            settled = _run_to_rest(sim, settings, settings.max_time)
         return _finish(sim, box, shape, seed, settled, state.time, n_grains, t0)
     return _drop(box, shape, contact, run, settings, rng, n_grains, wall_pos, wall_id, planes,
                  seed, t0)
@@ -438,6 +487,9 @@ def _drop(
     assert sim is not None
     t_last = sim.state.time
     settled = _run_to_rest(sim, settings, settings.max_time)
+    if settings.shake_cycles:
+        _shake(sim, settings)
+        settled = _run_to_rest(sim, settings, settings.max_time)
     return _finish(sim, box, shape, seed, settled, sim.state.time - t_last, n_grains, t0,
                    steps_total, element_steps_total)
 
