@@ -26,9 +26,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit, prange
 
 JIT_FLAGS = {"cache": True, "error_model": "numpy", "fastmath": False}
+# Helpers are inlined at the Numba IR level (see "Loop structure" below).
+INLINE_FLAGS = {"inline": "always", **JIT_FLAGS}
 
 # status codes returned by advance (mirrored by simulation.Status)
 OK = 0
@@ -46,12 +49,34 @@ EULER = 0
 VERLET = 1
 
 
-@njit(**JIT_FLAGS)
-def _external(i, pos, vel, planes, p, gx, gy):
-    """Gravity, plate friction and flat-wall forces on mobile element i."""
+# stage of _half_pass after each grain's rows: Euler step, Verlet kick, or nothing
+_FORCES_ONLY = 2
+
+# Loop structure. Numba increfs and decrefs every array passed to a helper, inlined or not, and
+# LLVM's reference-count pruning removes those pairs only when the helper's control flow is
+# simple: a helper that takes arrays and branches around a loop keeps ~20 ns of atomic updates per
+# call (measured; the original Euler loop spent 150 ns per grain there). So helpers that take
+# arrays are straight-line code or plain loops without branches, every branch that matters sits
+# in a top-level function, and the pair loop, which branches, is written out in each of the three
+# force loops. Neighbour indices are used as unsigned integers, so that Numba emits no
+# negative-index wraparound for the gathers of the pair loop.
+
+
+@njit(**INLINE_FLAGS)
+def _coefs(p):
+    """Loop-invariant pair coefficients: (dia, dia^2, -k_g m, gamma m_d and -gamma_s m_d for
+    mobile-mobile and mobile-immobile pairs)."""
+    dia = 2.0 * p.radius
+    md_m = 0.5 * p.mass if p.reduced_mass > 0.0 else p.mass
+    md_w = p.mass
+    return (dia, dia * dia, -p.k_g * p.mass, p.gamma * md_m, p.gamma * md_w,
+            -p.gamma_s * md_m, -p.gamma_s * md_w)
+
+
+@njit(**INLINE_FLAGS)
+def _body_force(vx, vy, p, gx, gy):
+    """Gravity and plate friction on a mobile element moving at (vx, vy) [force]."""
     m = p.mass
-    vx = vel[i, 0]
-    vy = vel[i, 1]
     fx = m * gx
     fy = m * gy
     if p.coulomb > 0.0:
@@ -60,127 +85,141 @@ def _external(i, pos, vel, planes, p, gx, gy):
         fx -= c * vx
         fy -= c * vy
     else:
-        fx -= p.eta * m * vx
-        fy -= p.eta * m * vy
-    ov_max = 0.0
-    for q in range(planes.shape[0]):
-        nx = planes[q, 0]
-        ny = planes[q, 1]
-        d = nx * pos[i, 0] + ny * pos[i, 1] - planes[q, 2]
-        if d < p.radius:
-            ov = p.radius - d
-            vn = vx * nx + vy * ny
-            vt = -vx * ny + vy * nx
-            fn = p.k_g * m * ov - p.gamma * m * vn
-            ft = -p.gamma_s * m * vt
-            fx += fn * nx - ft * ny
-            fy += fn * ny + ft * nx
-            if ov > ov_max:
-                ov_max = ov
-    return fx, fy, ov_max
+        em = p.eta * m
+        fx -= em * vx
+        fy -= em * vy
+    return fx, fy
 
 
-@njit(**JIT_FLAGS)
-def _pair(i, j, pos, vel, n_mobile, p):
-    """Contact force on i from j and their overlap (0 when apart) [force], [length]."""
-    dx = pos[j, 0] - pos[i, 0]
-    dy = pos[j, 1] - pos[i, 1]
-    r2 = dx * dx + dy * dy
-    dia = 2.0 * p.radius
-    if r2 >= dia * dia:
-        return 0.0, 0.0, 0.0
+@njit(**INLINE_FLAGS)
+def _plane_force(ov, vx, vy, nx, ny, p):
+    """Force of a flat wall with inward normal (nx, ny) on an element overlapping it by ov."""
+    m = p.mass
+    vn = vx * nx + vy * ny
+    vt = -vx * ny + vy * nx
+    fn = p.k_g * m * ov - p.gamma * m * vn
+    ft = -p.gamma_s * m * vt
+    return fn * nx - ft * ny, fn * ny + ft * nx
+
+
+@njit(**INLINE_FLAGS)
+def _contact(dx, dy, r2, dvx, dvy, dia, km, gm, gsm):
+    """Contact force on i and overlap of a touching pair (r2 < dia^2) [force], [length].
+
+    dx, dy = r_j - r_i; dvx, dvy = v_i - v_j; km = -k_g m; gm = gamma m_d; gsm = -gamma_s m_d.
+    """
     r = math.sqrt(r2)
     nx = dx / r
     ny = dy / r
     ov = dia - r
-    dvx = vel[i, 0] - vel[j, 0]
-    dvy = vel[i, 1] - vel[j, 1]
     vn = dvx * nx + dvy * ny
     vt = -dvx * ny + dvy * nx
-    md = p.mass
-    if p.reduced_mass > 0.0 and j < n_mobile:
-        md = 0.5 * p.mass
-    fn = -p.k_g * p.mass * ov - p.gamma * md * vn
-    ft = -p.gamma_s * md * vt
+    fn = km * ov - gm * vn
+    ft = gsm * vt
     return fn * nx - ft * ny, fn * ny + ft * nx, ov
 
 
-@njit(**JIT_FLAGS)
-def _row_full(i, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    fx, fy, om = _external(i, pos, vel, planes, p, gx, gy)
-    for k in range(nbr_start[i], nbr_start[i + 1]):
-        j = nbr_idx[k]
-        ax, ay, ov = _pair(i, j, pos, vel, n_mobile, p)
-        fx += ax
-        fy += ay
-        if ov > om:
-            om = ov
-    force[i, 0] = fx
-    force[i, 1] = fy
-    ovl[i] = om
+@njit(**INLINE_FLAGS)
+def _check_move(x, y, x_ref, y_ref, limit2):
+    """(1 if the move since the last rebuild is non-finite, 1 if it reached the limit)."""
+    dx = x - x_ref
+    dy = y - y_ref
+    d2 = dx * dx + dy * dy
+    finite = math.isfinite(d2)
+    return int(not finite), int(finite) * int(not d2 < limit2)
 
 
 @njit(**JIT_FLAGS)
 def _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
     # gather, not scatter: one writer per row keeps results independent of thread count
+    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    radius = p.radius
     for i in range(n_mobile):
-        _row_full(i, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-
-
-@njit(parallel=True, **JIT_FLAGS)
-def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    for i in prange(n_mobile):
-        _row_full(i, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-
-
-@njit(**JIT_FLAGS)
-def _forces_half(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    for i in range(n_mobile):
-        fx, fy, om = _external(i, pos, vel, planes, p, gx, gy)
-        force[i, 0] = fx
-        force[i, 1] = fy
-        ovl[i] = om
-    for i in range(n_mobile):
-        fx = 0.0
-        fy = 0.0
-        om = ovl[i]
-        for k in range(nbr_start[i], nbr_start[i + 1]):
-            j = nbr_idx[k]
-            ax, ay, ov = _pair(i, j, pos, vel, n_mobile, p)
-            if ov > 0.0:
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        om = 0.0
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
                 fx += ax
                 fy += ay
                 if ov > om:
                     om = ov
-                if j < n_mobile:
-                    force[j, 0] -= ax
-                    force[j, 1] -= ay
-                    if ov > ovl[j]:
-                        ovl[j] = ov
-        force[i, 0] += fx
-        force[i, 1] += fy
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            ju = np.uint64(j)
+            dx = pos[ju, 0] - xi
+            dy = pos[ju, 1] - yi
+            r2 = dx * dx + dy * dy
+            if r2 < dia2:
+                mobile = j < n_mobile
+                gm = gm_m if mobile else gm_w
+                gsm = gs_m if mobile else gs_w
+                ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia, km,
+                                      gm, gsm)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        force[i, 0] = fx
+        force[i, 1] = fy
         ovl[i] = om
 
 
-@njit(**JIT_FLAGS)
-def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    if mode == SERIAL_HALF:
-        _forces_half(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-    elif mode == PARALLEL_FULL:
-        _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-    else:
-        _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+@njit(parallel=True, **JIT_FLAGS)
+def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+    # the body of _forces_full under prange (see "Loop structure" on why it is not a helper)
+    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    radius = p.radius
+    for i in prange(n_mobile):
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        om = 0.0
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            ju = np.uint64(j)
+            dx = pos[ju, 0] - xi
+            dy = pos[ju, 1] - yi
+            r2 = dx * dx + dy * dy
+            if r2 < dia2:
+                mobile = j < n_mobile
+                gm = gm_m if mobile else gm_w
+                gsm = gs_m if mobile else gs_w
+                ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia, km,
+                                      gm, gsm)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        force[i, 0] = fx
+        force[i, 1] = fy
+        ovl[i] = om
 
 
-@njit(**JIT_FLAGS)
+@njit(**INLINE_FLAGS)
 def _grain_load(g, grain_start, pos, com, force):
     """Net force and torque about the centre of mass on grain g."""
-    s = grain_start[g]
-    e = grain_start[g + 1]
     fx = 0.0
     fy = 0.0
     tq = 0.0
-    for i in range(s, e):
+    for i in range(grain_start[g], grain_start[g + 1]):
         dx = pos[i, 0] - com[g, 0]
         dy = pos[i, 1] - com[g, 1]
         fx += force[i, 0]
@@ -189,47 +228,54 @@ def _grain_load(g, grain_start, pos, com, force):
     return fx, fy, tq
 
 
-@njit(**JIT_FLAGS)
+@njit(**INLINE_FLAGS)
 def _place(g, grain_start, body_offset, com, angle, vx, vy, w, pos, vel):
     """Element positions from the grain's centre and angle; element velocities V + w x d."""
     c = math.cos(angle[g])
     s = math.sin(angle[g])
+    cx = com[g, 0]
+    cy = com[g, 1]
     for i in range(grain_start[g], grain_start[g + 1]):
         bx = body_offset[i, 0]
         by = body_offset[i, 1]
         dx = c * bx - s * by
         dy = s * bx + c * by
-        pos[i, 0] = com[g, 0] + dx
-        pos[i, 1] = com[g, 1] + dy
+        pos[i, 0] = cx + dx
+        pos[i, 1] = cy + dy
         vel[i, 0] = vx - w * dy
         vel[i, 1] = vy + w * dx
 
 
-@njit(**JIT_FLAGS)
-def _euler_grain(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel,
-                 com, angle, com_vel, omega, acc, alpha):
-    """Semi-implicit Euler: v += dt F/M, x += dt v (forces from the lagged velocity)."""
-    s = grain_start[g]
-    inv_m = 1.0 / mass[g]
-    if grain_start[g + 1] - s == 1:
-        # single element: no rotation, no reduction
-        ax = force[s, 0] * inv_m
-        ay = force[s, 1] * inv_m
-        vx = com_vel[g, 0] + dt * ax
-        vy = com_vel[g, 1] + dt * ay
-        x = com[g, 0] + dt * vx
-        y = com[g, 1] + dt * vy
-        com_vel[g, 0] = vx
-        com_vel[g, 1] = vy
-        com[g, 0] = x
-        com[g, 1] = y
-        acc[g, 0] = ax
-        acc[g, 1] = ay
-        pos[s, 0] = x
-        pos[s, 1] = y
-        vel[s, 0] = vx
-        vel[s, 1] = vy
-        return
+# Per-grain steps. "point" is a single-element grain (no rotation, no reduction), "rigid" a
+# clump: force and torque reduction, then the elements placed from the centre and angle with
+# velocities V + w x d. The caller picks one (the branch lives there, see "Loop structure").
+
+
+@njit(**INLINE_FLAGS)
+def _euler_point(g, s, dt, inv_m, fx, fy, pos, vel, com, com_vel, acc):
+    """Semi-implicit Euler, v += dt F/m, x += dt v, for grain g = element s under force (fx, fy)."""
+    ax = fx * inv_m
+    ay = fy * inv_m
+    vx = com_vel[g, 0] + dt * ax
+    vy = com_vel[g, 1] + dt * ay
+    x = com[g, 0] + dt * vx
+    y = com[g, 1] + dt * vy
+    com_vel[g, 0] = vx
+    com_vel[g, 1] = vy
+    com[g, 0] = x
+    com[g, 1] = y
+    acc[g, 0] = ax
+    acc[g, 1] = ay
+    pos[s, 0] = x
+    pos[s, 1] = y
+    vel[s, 0] = vx
+    vel[s, 1] = vy
+
+
+@njit(**INLINE_FLAGS)
+def _euler_rigid(g, dt, inv_m, grain_start, body_offset, inertia, force, pos, vel, com, angle,
+                 com_vel, omega, acc, alpha):
+    """Semi-implicit Euler for a rigid grain: V += dt F/M, w += dt T/I, then x, angle."""
     fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
     ax = fx * inv_m
     ay = fy * inv_m
@@ -249,14 +295,9 @@ def _euler_grain(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel
     _place(g, grain_start, body_offset, com, angle, vx, vy, w, pos, vel)
 
 
-@njit(**JIT_FLAGS)
-def _verlet_drift(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega,
-                  acc, alpha):
-    """Velocity Verlet first half: V_half = V + dt/2 a, x += dt V_half.
-
-    Stores V_half in com_vel/omega and the predicted velocity V_half + dt/2 a in the element
-    velocities, which the velocity-dependent forces then use.
-    """
+@njit(**INLINE_FLAGS)
+def _drift_point(g, s, dt, pos, vel, com, com_vel, omega, acc, alpha):
+    """Velocity Verlet first half for grain g = element s (see _drift_all)."""
     h = 0.5 * dt
     vx = com_vel[g, 0] + h * acc[g, 0]
     vy = com_vel[g, 1] + h * acc[g, 1]
@@ -266,37 +307,51 @@ def _verlet_drift(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel
     omega[g] = w
     com[g, 0] += dt * vx
     com[g, 1] += dt * vy
-    s = grain_start[g]
-    if grain_start[g + 1] - s == 1:
-        pos[s, 0] = com[g, 0]
-        pos[s, 1] = com[g, 1]
-        vel[s, 0] = vx + h * acc[g, 0]
-        vel[s, 1] = vy + h * acc[g, 1]
-        return
+    pos[s, 0] = com[g, 0]
+    pos[s, 1] = com[g, 1]
+    vel[s, 0] = vx + h * acc[g, 0]
+    vel[s, 1] = vy + h * acc[g, 1]
+
+
+@njit(**INLINE_FLAGS)
+def _drift_rigid(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega, acc,
+                 alpha):
+    """Velocity Verlet first half for a rigid grain (see _drift_all)."""
+    h = 0.5 * dt
+    vx = com_vel[g, 0] + h * acc[g, 0]
+    vy = com_vel[g, 1] + h * acc[g, 1]
+    w = omega[g] + h * alpha[g]
+    com_vel[g, 0] = vx
+    com_vel[g, 1] = vy
+    omega[g] = w
+    com[g, 0] += dt * vx
+    com[g, 1] += dt * vy
     angle[g] += dt * w
     _place(g, grain_start, body_offset, com, angle, vx + h * acc[g, 0], vy + h * acc[g, 1],
            w + h * alpha[g], pos, vel)
 
 
-@njit(**JIT_FLAGS)
-def _verlet_kick(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel, com, angle,
-                 com_vel, omega, acc, alpha):
-    """Velocity Verlet second half: a = F/M, V = V_half + dt/2 a."""
+@njit(**INLINE_FLAGS)
+def _kick_point(g, s, dt, inv_m, fx, fy, vel, com_vel, acc):
+    """Velocity Verlet second half, a = F/m, v = v_half + dt/2 a, for grain g = element s."""
     h = 0.5 * dt
-    s = grain_start[g]
-    inv_m = 1.0 / mass[g]
-    if grain_start[g + 1] - s == 1:
-        ax = force[s, 0] * inv_m
-        ay = force[s, 1] * inv_m
-        vx = com_vel[g, 0] + h * ax
-        vy = com_vel[g, 1] + h * ay
-        acc[g, 0] = ax
-        acc[g, 1] = ay
-        com_vel[g, 0] = vx
-        com_vel[g, 1] = vy
-        vel[s, 0] = vx
-        vel[s, 1] = vy
-        return
+    ax = fx * inv_m
+    ay = fy * inv_m
+    vx = com_vel[g, 0] + h * ax
+    vy = com_vel[g, 1] + h * ay
+    acc[g, 0] = ax
+    acc[g, 1] = ay
+    com_vel[g, 0] = vx
+    com_vel[g, 1] = vy
+    vel[s, 0] = vx
+    vel[s, 1] = vy
+
+
+@njit(**INLINE_FLAGS)
+def _kick_rigid(g, dt, inv_m, grain_start, body_offset, inertia, force, pos, vel, com, angle,
+                com_vel, omega, acc, alpha):
+    """Velocity Verlet second half for a rigid grain: a = F/M, V = V_half + dt/2 a."""
+    h = 0.5 * dt
     fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
     ax = fx * inv_m
     ay = fy * inv_m
@@ -314,50 +369,230 @@ def _verlet_kick(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel
 
 
 @njit(**JIT_FLAGS)
-def _euler_all(dt, grain_start, body_offset, mass, inertia, force, pos, vel, com, angle,
-               com_vel, omega, acc, alpha):
-    for g in range(mass.shape[0]):
-        _euler_grain(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel, com,
-                     angle, com_vel, omega, acc, alpha)
+def _half_pass(stage, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
+               body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha, pos_ref,
+               limit2, force, ovl):
+    """Forces over a half list with Newton's third law, fused with the step of each grain.
+
+    Row i of a half list holds mobile j > i and immobile j, so once the rows of grain g are done
+    its forces are complete and its elements are never read again in this pass: the grain is
+    stepped right away (stage EULER: Euler step and move checks; VERLET: the kick), while its data
+    are in cache. Forces and their summation order are those of the unfused loop.
+
+    Returns (number of non-finite moves, number of moves beyond the limit, largest overlap).
+    """
+    n_mobile = force.shape[0]
+    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    radius = p.radius
+    for i in range(n_mobile):
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        om = 0.0
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        force[i, 0] = fx
+        force[i, 1] = fy
+        ovl[i] = om
+    n_bad = 0
+    n_far = 0
+    om_all = 0.0
+    for g in range(grain_start.shape[0] - 1):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        for i in range(s, e):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            vxi = vel[i, 0]
+            vyi = vel[i, 1]
+            fx = 0.0
+            fy = 0.0
+            om = ovl[i]
+            for k in range(nbr_start[i], nbr_start[i + 1]):
+                j = nbr_idx[k]
+                ju = np.uint64(j)
+                dx = pos[ju, 0] - xi
+                dy = pos[ju, 1] - yi
+                r2 = dx * dx + dy * dy
+                if r2 < dia2:
+                    mobile = j < n_mobile
+                    gm = gm_m if mobile else gm_w
+                    gsm = gs_m if mobile else gs_w
+                    ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia,
+                                          km, gm, gsm)
+                    fx += ax
+                    fy += ay
+                    if ov > om:
+                        om = ov
+                    if mobile:
+                        force[ju, 0] -= ax
+                        force[ju, 1] -= ay
+                        if ov > ovl[ju]:
+                            ovl[ju] = ov
+            force[i, 0] += fx
+            force[i, 1] += fy
+            ovl[i] = om
+            if om > om_all:
+                om_all = om
+        if stage == EULER:
+            if e - s == 1:
+                _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
+                             com_vel, acc)
+            else:
+                _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos,
+                             vel, com, angle, com_vel, omega, acc, alpha)
+            for i in range(s, e):
+                b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+                n_bad += b
+                n_far += f
+        elif stage == VERLET:
+            if e - s == 1:
+                _kick_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], vel, com_vel, acc)
+            else:
+                _kick_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos,
+                            vel, com, angle, com_vel, omega, acc, alpha)
+    return n_bad, n_far, om_all
+
+
+@njit(**JIT_FLAGS)
+def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+    """Element forces and overlaps only (compute_forces, the Verlet step of the full modes)."""
+    if mode == SERIAL_HALF:
+        # rows grouped one per "grain": with _FORCES_ONLY the grouping does not matter
+        rows = np.arange(n_mobile + 1)
+        empty = np.zeros((0, 2))
+        none = np.zeros(0)
+        _half_pass(_FORCES_ONLY, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, 0.0, rows,
+                   empty, none, none, empty, none, empty, none, empty, none, empty, 0.0, force,
+                   ovl)
+    elif mode == PARALLEL_FULL:
+        _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+    else:
+        _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+
+
+@njit(**JIT_FLAGS)
+def _euler_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
+               com_vel, omega, acc, alpha, pos_ref, ovl, limit2):
+    """Euler step of every grain + checks: (n non-finite, n beyond the limit, max overlap)."""
+    n_bad = 0
+    n_far = 0
+    om = 0.0
+    for g in range(inv_mass.shape[0]):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        if e - s == 1:
+            _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
+                         com_vel, acc)
+        else:
+            _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
+                         com, angle, com_vel, omega, acc, alpha)
+        for i in range(s, e):
+            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+            n_bad += b
+            n_far += f
+            if ovl[i] > om:
+                om = ovl[i]
+    return n_bad, n_far, om
 
 
 @njit(parallel=True, **JIT_FLAGS)
-def _euler_all_parallel(dt, grain_start, body_offset, mass, inertia, force, pos, vel, com,
-                        angle, com_vel, omega, acc, alpha):
-    for g in prange(mass.shape[0]):
-        _euler_grain(g, dt, grain_start, body_offset, mass, inertia, force, pos, vel, com,
-                     angle, com_vel, omega, acc, alpha)
-
-
-@njit(**JIT_FLAGS)
-def _check_moves(pos, pos_ref, n_check, limit2):
-    """Scan after a position update: (non-finite position?, rebuild needed?)."""
-    rebuild = False
-    for i in range(n_check):
-        dx = pos[i, 0] - pos_ref[i, 0]
-        dy = pos[i, 1] - pos_ref[i, 1]
-        d2 = dx * dx + dy * dy
-        if not d2 < limit2:
-            if not math.isfinite(d2):
-                return True, False
-            rebuild = True
-    return False, rebuild
-
-
-@njit(**JIT_FLAGS)
-def _max_overlap(ovl):
+def _euler_all_parallel(dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com,
+                        angle, com_vel, omega, acc, alpha, pos_ref, ovl, limit2):
+    # the body of _euler_all under prange; integer sums and a max are reductions whose result
+    # does not depend on the thread count
+    n_bad = 0
+    n_far = 0
     om = 0.0
-    for i in range(ovl.shape[0]):
-        if ovl[i] > om:
-            om = ovl[i]
+    for g in prange(inv_mass.shape[0]):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        if e - s == 1:
+            _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
+                         com_vel, acc)
+        else:
+            _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
+                         com, angle, com_vel, omega, acc, alpha)
+        gb = 0
+        gf = 0
+        go = 0.0
+        for i in range(s, e):
+            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+            gb += b
+            gf += f
+            go = max(go, ovl[i])
+        n_bad += gb
+        n_far += gf
+        om = max(om, go)
+    return n_bad, n_far, om
+
+
+@njit(**JIT_FLAGS)
+def _drift_all(dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega, acc, alpha,
+               pos_ref, limit2):
+    """Velocity Verlet first half of every grain, with the move checks.
+
+    V_half = V + dt/2 a is stored in com_vel/omega, x += dt V_half, and the predicted velocity
+    V_half + dt/2 a goes into the element velocities, which the velocity-dependent forces use.
+    Returns (number of non-finite moves, number of moves beyond the limit).
+    """
+    n_bad = 0
+    n_far = 0
+    for g in range(com.shape[0]):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        if e - s == 1:
+            _drift_point(g, s, dt, pos, vel, com, com_vel, omega, acc, alpha)
+        else:
+            _drift_rigid(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega,
+                         acc, alpha)
+        for i in range(s, e):
+            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+            n_bad += b
+            n_far += f
+    return n_bad, n_far
+
+
+@njit(**JIT_FLAGS)
+def _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
+              com_vel, omega, acc, alpha, ovl):
+    """Velocity Verlet second half of every grain; returns the largest overlap."""
+    om = 0.0
+    for g in range(inv_mass.shape[0]):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        if e - s == 1:
+            _kick_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], vel, com_vel, acc)
+        else:
+            _kick_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
+                        com, angle, com_vel, omega, acc, alpha)
+        for i in range(s, e):
+            if ovl[i] > om:
+                om = ovl[i]
     return om
 
 
 @njit(**JIT_FLAGS)
-def _move_walls(pos, vel, n_mobile, dt):
+def _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2):
+    """Advance immobile elements by their velocity + move checks (protocols that move walls)."""
+    n_bad = 0
+    n_far = 0
     for i in range(n_mobile, pos.shape[0]):
         pos[i, 0] += dt * vel[i, 0]
         pos[i, 1] += dt * vel[i, 1]
+        b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+        n_bad += b
+        n_far += f
+    return n_bad, n_far
 
 
 @njit(**JIT_FLAGS)
@@ -390,58 +625,73 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
         (max_overlap beyond p.overlap_max).
     """
     n_mobile = body_offset.shape[0]
-    n_elem = pos.shape[0]
-    n_check = n_elem if move_walls else n_mobile
     limit2 = 0.25 * skin * skin
     dt = p.dt
     g = p.gravity
     theta = gravity_angle
+    half = mode == SERIAL_HALF
     parallel = mode == PARALLEL_FULL
+    inv_mass = 1.0 / mass
     om = 0.0
     phase = start_phase
     for step in range(n_steps):
         gx = g * math.sin(theta)
         gy = -g * math.cos(theta)
         if integrator == EULER:
-            _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-            if parallel:
-                _euler_all_parallel(dt, grain_start, body_offset, mass, inertia, force, pos, vel,
-                                    com, angle, com_vel, omega, acc, alpha)
+            if half:
+                n_bad, n_far, om_step = _half_pass(
+                    EULER, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
+                    body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha,
+                    pos_ref, limit2, force, ovl)
+            elif parallel:
+                _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
+                                 force, ovl)
+                n_bad, n_far, om_step = _euler_all_parallel(
+                    dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
+                    com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             else:
-                _euler_all(dt, grain_start, body_offset, mass, inertia, force, pos, vel, com,
-                           angle, com_vel, omega, acc, alpha)
+                _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
+                             ovl)
+                n_bad, n_far, om_step = _euler_all(
+                    dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
+                    com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             if move_walls:
-                _move_walls(pos, vel, n_mobile, dt)
+                w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
+                n_bad += w_bad
+                n_far += w_far
             theta += gravity_rate * dt
-            bad, rebuild = _check_moves(pos, pos_ref, n_check, limit2)
-            om_step = _max_overlap(ovl)
             om = max(om, om_step)
-            if bad:
+            if n_bad > 0:
                 return NONFINITE, step + 1, theta, om, 0
             if om_step > p.overlap_max:
                 return OVERLAP, step + 1, theta, om, 0
-            if rebuild:
+            if n_far > 0:
                 return REBUILD, step + 1, theta, om, 0
         else:
             if phase == 0:
-                for gr in range(mass.shape[0]):
-                    _verlet_drift(gr, dt, grain_start, body_offset, pos, vel, com, angle,
-                                  com_vel, omega, acc, alpha)
+                n_bad, n_far = _drift_all(dt, grain_start, body_offset, pos, vel, com, angle,
+                                          com_vel, omega, acc, alpha, pos_ref, limit2)
                 if move_walls:
-                    _move_walls(pos, vel, n_mobile, dt)
-                bad, rebuild = _check_moves(pos, pos_ref, n_check, limit2)
-                if bad:
+                    w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
+                    n_bad += w_bad
+                    n_far += w_far
+                if n_bad > 0:
                     return NONFINITE, step, theta, om, 0
-                if rebuild:
+                if n_far > 0:
                     # the drift is done; the caller rebuilds and resumes at the force stage
                     return REBUILD, step, theta, om, 1
             phase = 0
-            _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-            for gr in range(mass.shape[0]):
-                _verlet_kick(gr, dt, grain_start, body_offset, mass, inertia, force, pos, vel,
-                             com, angle, com_vel, omega, acc, alpha)
+            if half:
+                _, _, om_step = _half_pass(
+                    VERLET, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
+                    body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha,
+                    pos_ref, limit2, force, ovl)
+            else:
+                _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
+                        ovl)
+                om_step = _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos,
+                                    vel, com, angle, com_vel, omega, acc, alpha, ovl)
             theta += gravity_rate * dt
-            om_step = _max_overlap(ovl)
             om = max(om, om_step)
             if om_step > p.overlap_max:
                 return OVERLAP, step + 1, theta, om, 0
