@@ -1,0 +1,68 @@
+"""Numba on-disk cache: the order in which processes fill it must not matter (style §3.4–3.8).
+
+``kernels.advance`` and ``kernels.compute_forces`` are cached non-parallel entry points that call
+``_forces``, which calls the ``parallel=True`` loop ``_forces_parallel``. When process A compiles
+``advance`` (and the force loops) alone and process B then loads them from the cache and compiles
+``compute_forces`` on top, a fresh process C whose first kernel call is ``compute_forces``
+(``Simulation.forces()``, or the Verlet start-up in ``Simulation.__init__``) crashes with a
+segmentation fault. This is the pattern of numba issue #8578 (cached outer function calling a
+parallel inner one, failing only when loaded from the cache). Reproduced here in subprocesses
+with a private NUMBA_CACHE_DIR, so the project's cache is not touched.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import engine
+
+_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    from engine import ContactParams, RunParams, Simulation, build_state, linear_nmer
+
+    m = linear_nmer(1, 0.8)
+    st = build_state([m, m], np.array([[0.0, 0.0], [0.7, 0.0]]), np.zeros(2),
+                     np.zeros((0, 2)), np.zeros(0, np.int64), 1.0, 0.4)
+    sim = Simulation(st, ContactParams(), RunParams())
+    for what in sys.argv[1:]:
+        if what == "run":
+            sim.run(5)
+        else:
+            f = sim.forces()
+            assert np.all(np.isfinite(f))
+    print("ok")
+    """
+)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="engine bug: cached compute_forces compiled after advance was loaded from the cache "
+    "segfaults when it is the first kernel a fresh process calls (numba #8578 pattern)",
+)
+def test_cache_fill_order_does_not_crash(tmp_path):
+    script = tmp_path / "step.py"
+    script.write_text(_SCRIPT)
+    engine_root = Path(engine.__file__).resolve().parent.parent
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(engine_root))
+
+    def step(*what: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, str(script), *what], cwd=tmp_path, env=env,
+            capture_output=True, text=True, timeout=600,
+        )
+
+    a = step("run")  # A: compiles advance alone
+    assert a.returncode == 0, a.stderr[-2000:]
+    b = step("run", "forces")  # B: advance from the cache, compute_forces compiled
+    assert b.returncode == 0, b.stderr[-2000:]
+    c = step("forces")  # C: compute_forces first, from the cache
+    assert c.returncode == 0, f"process C died with return code {c.returncode}"
