@@ -51,7 +51,8 @@ def _closed(k_g: float = 20.0, gamma: float = 2.4, gamma_s: float = 1.2) -> Cont
 def _linear(contact: ContactParams, partner: str) -> tuple[float, float]:
     """(k_eff, c_eff) of the relative coordinate [1/time², 1/time]."""
     if partner == "mobile":
-        return 2.0 * contact.k_g, 2.0 * contact.gamma
+        md = 0.5 if contact.damping_mass == "reduced" else 1.0
+        return 2.0 * contact.k_g, 2.0 * contact.gamma * md
     return contact.k_g, contact.gamma
 
 
@@ -115,6 +116,29 @@ def _kappas(contact: ContactParams, partner: str, integrator: str) -> tuple[floa
     return kappa_e, kappa_t
 
 
+def _check_restitution_and_contact_time(contact, integrator, partner):
+    """The bounds of test_head_on_restitution_and_contact_time, over dt and phases."""
+    ref = _analytic(contact, partner)
+    k_eff, c_eff = _linear(contact, partner)
+    kappa_e, kappa_t = _kappas(contact, partner, integrator)
+    speed = 0.1
+    worst_e = 0.0
+    for dt in (0.01, 0.005, 0.0025):
+        w0h = math.sqrt(k_eff) * dt
+        tol_e = c_eff * dt * (1.0 + kappa_e + w0h)
+        tol_t = dt * (kappa_t + w0h)
+        for phase in np.arange(8) / 8.0:
+            gap = speed * dt * (2.0 + phase)
+            e_h, t_h = _collide(contact, partner, integrator, dt, gap, speed)
+            err_e = abs(e_h / ref.restitution - 1.0)
+            err_t = abs(t_h - ref.t_c)
+            assert err_e <= tol_e, (dt, phase, e_h, ref.restitution, tol_e)
+            assert err_t <= tol_t, (dt, phase, t_h, ref.t_c, tol_t)
+            worst_e = max(worst_e, err_e / tol_e)
+    # the bound is not vacuous: the phase sweep reaches a good part of it (measured 0.5-0.9)
+    assert worst_e > 0.3
+
+
 def test_spec_default_values():
     """SPEC §1: e ≈ 0.276, t_c ≈ 0.537 for a mobile pair at the defaults; the immobile-partner
     values follow from k_eff = k_g, c_eff = γ (ω_0 = √20, ζ = 2.4/(2√20))."""
@@ -148,26 +172,7 @@ def test_head_on_restitution_and_contact_time(k_g, gamma, integrator, partner):
     (κ_e = κ_t = 0 for 'verlet'; module docstring). The 1 is the square-wave span of the
     onset/separation jumps of the damping force, c_eff h e, relative to e.
     """
-    contact = _closed(k_g, gamma)
-    ref = _analytic(contact, partner)
-    k_eff, c_eff = _linear(contact, partner)
-    kappa_e, kappa_t = _kappas(contact, partner, integrator)
-    speed = 0.1
-    worst_e = 0.0
-    for dt in (0.01, 0.005, 0.0025):
-        w0h = math.sqrt(k_eff) * dt
-        tol_e = c_eff * dt * (1.0 + kappa_e + w0h)
-        tol_t = dt * (kappa_t + w0h)
-        for phase in np.arange(8) / 8.0:
-            gap = speed * dt * (2.0 + phase)
-            e_h, t_h = _collide(contact, partner, integrator, dt, gap, speed)
-            err_e = abs(e_h / ref.restitution - 1.0)
-            err_t = abs(t_h - ref.t_c)
-            assert err_e <= tol_e, (dt, phase, e_h, ref.restitution, tol_e)
-            assert err_t <= tol_t, (dt, phase, t_h, ref.t_c, tol_t)
-            worst_e = max(worst_e, err_e / tol_e)
-    # the bound is not vacuous: the phase sweep reaches a good part of it (measured 0.5-0.9)
-    assert worst_e > 0.3
+    _check_restitution_and_contact_time(_closed(k_g, gamma), integrator, partner)
 
 
 @pytest.mark.parametrize("partner", PARTNERS)
@@ -221,3 +226,16 @@ def test_order_inside_contact(k_g, gamma, integrator, partner):
     ratios = np.array(errors[:-1]) / np.array(errors[1:])
     order = 1 if integrator == "euler" else 2
     assert ratios == pytest.approx(2.0**order, rel=0.1), ratios
+
+
+@pytest.mark.parametrize("partner", ["mobile", "immobile"])
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_reduced_mass_damping_switch(integrator, partner):
+    """damping_mass = 'reduced' (SPEC §1): a mobile pair damps with m/2, c_eff = γ, e = 0.545;
+    against an immobile element (infinitely heavy) nothing changes. Same bounds as above."""
+    contact = ContactParams(damping_mass="reduced", gravity=0.0, eta=0.0)
+    if partner == "mobile":
+        assert pair_contact(contact).restitution == pytest.approx(0.545, abs=5e-4)
+    else:
+        assert wall_contact(contact) == wall_contact(ContactParams())
+    _check_restitution_and_contact_time(contact, integrator, partner)
