@@ -11,6 +11,8 @@ DATA = Path(__file__).parent / "data"
 TINY = DATA / "tiny.toml"
 REPO = Path(__file__).resolve().parents[2]
 
+# the [protocol] settings of BASE (tests swap them for another protocol's)
+TILT_SETTINGS = 'mode = "ramp"\nrate = 0.2'
 # a minimal valid tilt study (tiny scene); tests append tables or use --set
 BASE = """
 [study]
@@ -22,6 +24,7 @@ height = 6.0
 n_elements = 40
 preparation = "lattice"
 [protocol]
+mode = "ramp"
 rate = 0.2
 """
 
@@ -47,3 +50,12 @@ def repose_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> (
         [sys.executable, "-m", "workflows.cli", *args], cwd=cwd or REPO, env=cli_env(),
         capture_output=True, text=True, timeout=timeout,
     )
+
+
+def timing_free(ds):
+    """An archive without its wall-clock variables (units 's') and global attributes
+    (provenance: times, host): what must be identical between two runs of the same study."""
+    drop = [v for v in ds.data_vars if ds[v].attrs.get("units") == "s"]
+    out = ds.drop_vars(drop)
+    out.attrs = {}
+    return out

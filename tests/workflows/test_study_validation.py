@@ -7,7 +7,7 @@ prints every problem and exits non-zero.
 from __future__ import annotations
 
 import pytest
-from study_helpers import BASE, repose_cli, write_study
+from study_helpers import BASE, TILT_SETTINGS, repose_cli, write_study
 
 from workflows import study as study_mod
 from workflows.errors import StudyError, StudyErrors
@@ -90,7 +90,7 @@ def test_unknown_key_lists_the_table_keys_with_a_suggestion():
 
 
 def test_protocol_prepare_has_no_protocol_keys():
-    text = BASE.replace('"tilt"', '"prepare"')
+    text = BASE.replace('"tilt"', '"prepare"').replace(TILT_SETTINGS, "rate = 0.2")
     assert one(text) == \
         "s.toml: protocol.rate = 0.2 — allowed: no keys for protocol 'prepare'"
 
@@ -110,7 +110,7 @@ def test_wrong_types(override, expected):
 
 
 def test_list_of_numbers_type():
-    text = BASE.replace('"tilt"', '"collapse"').replace("rate = 0.2", 'windows = ["a"]')
+    text = BASE.replace('"tilt"', '"collapse"').replace(TILT_SETTINGS, 'windows = ["a"]')
     assert one(text) == 's.toml: protocol.windows = ["a"] — allowed: a list of numbers'
 
 
@@ -120,7 +120,7 @@ def test_negative_stiffness():
 
 
 def test_out_of_range_values_in_every_table_are_all_reported():
-    text = BASE.replace("rate = 0.2", "rate = -1.0\nmax_angle = 100.0") + (
+    text = BASE.replace(TILT_SETTINGS, "rate = -1.0\nmax_angle = 100.0") + (
         "[model]\ngamma = -1.0\ndt = 0.0\n[protocol.detector]\nmin_fraction = 2.0\n")
     text = text.replace("n_elements = 40", "n_elements = 0\nfeed_rate = 0.0")
     got = problems(text)
@@ -146,7 +146,7 @@ def test_workflow_owned_keys():
 
 def test_combination_refused_by_the_engine_names_the_key_it_blames():
     text = BASE.replace('"tilt"', '"collapse"').replace(
-        "rate = 0.2", "duration = 40.0\nwindows = [10.0, 50.0]")
+        TILT_SETTINGS, "duration = 40.0\nwindows = [10.0, 50.0]")
     assert one(text) == "s.toml: protocol.windows = [10.0, 50.0] — allowed: times in [0, " \
                         "duration)"
     box = BASE.replace("width = 10.0", "width = 10.0\ninner_width = 12.0")
