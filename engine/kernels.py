@@ -464,8 +464,8 @@ def _half_pass(stage, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain
 
 
 @njit(**JIT_FLAGS)
-def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    """Element forces and overlaps only (compute_forces, the Verlet step of the full modes)."""
+def _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+    """Element forces and overlaps only, serial loops (half list or full-list gather)."""
     if mode == SERIAL_HALF:
         # rows grouped one per "grain": with _FORCES_ONLY the grouping does not matter
         rows = np.arange(n_mobile + 1)
@@ -474,10 +474,18 @@ def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, for
         _half_pass(_FORCES_ONLY, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, 0.0, rows,
                    empty, none, none, empty, none, empty, none, empty, none, empty, 0.0, force,
                    ovl)
-    elif mode == PARALLEL_FULL:
-        _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
     else:
         _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+
+
+@njit(**JIT_FLAGS)
+def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+    """Element forces and overlaps only (the Verlet step of the full modes)."""
+    if mode == PARALLEL_FULL:
+        _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+    else:
+        _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
+                       ovl)
 
 
 @njit(**JIT_FLAGS)
@@ -704,10 +712,16 @@ def compute_forces(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gravity_an
     """Element forces at the given positions and velocities (tests, Verlet start-up).
 
     Args: as for ``advance``; out_force: (n_mobile, 2), out_ovl: (n_mobile,).
+
+    The parallel mode is served by the serial gather, which gives the same bits (one writer per
+    row, same order). Only ``advance`` reaches the prange loop: a second cached entry point
+    calling the parallel function segfaulted when loaded from the cache first (numba #8578
+    pattern; tests/engine/test_cache_bug.py).
     """
     gx = p.gravity * math.sin(gravity_angle)
     gy = -p.gravity * math.cos(gravity_angle)
-    _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, out_force, out_ovl)
+    _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, out_force,
+                   out_ovl)
 
 
 @njit(**JIT_FLAGS)

@@ -66,8 +66,9 @@ def build_neighbors(pos, grain_of, n_mobile, cutoff, half, out_start, out_idx):
     cell_of = np.empty(n_elem, dtype=np.int64)
     count = np.zeros(n_cell + 1, dtype=np.int64)
     for i in range(n_elem):
-        cx = int((pos[i, 0] - xmin) * inv)
-        cy = int((pos[i, 1] - ymin) * inv)
+        # clamp: (xmax - xmin) * inv may round up to nx where the grid size rounded down
+        cx = min(int((pos[i, 0] - xmin) * inv), nx - 1)
+        cy = min(int((pos[i, 1] - ymin) * inv), ny - 1)
         c = cy * nx + cx
         cell_of[i] = c
         count[c + 1] += 1

@@ -43,11 +43,6 @@ _SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine bug: cached compute_forces compiled after advance was loaded from the cache "
-    "segfaults when it is the first kernel a fresh process calls (numba #8578 pattern)",
-)
 def test_cache_fill_order_does_not_crash(tmp_path):
     script = tmp_path / "step.py"
     script.write_text(_SCRIPT)

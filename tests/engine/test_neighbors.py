@@ -109,12 +109,6 @@ def test_half_and_full_lists_agree_to_rounding(seed):
     assert np.array_equal(f_par, f_full), "parallel gather must equal the serial gather bitwise"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine bug: neighbors.build_neighbors sizes the grid with (xmax-xmin)/cell but bins "
-    "with (x-xmin)*(1/cell); when they round differently the element at xmax lands in cell "
-    "nx (wrapping into the next row, or past the end of the arrays) and its contacts are lost",
-)
 def test_grid_edge_rounding_keeps_contacts():
     """Floor elements at x = 0, 0.8, …, 7.2 and skin 0.4 (cutoff 1.2000000000000002):
     7.2/cutoff rounds to 5.999999999999999 (nx = 6) but 7.2*(1/cutoff) to 6.0, so the wall
