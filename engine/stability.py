@@ -16,6 +16,12 @@ equations are x'' = -K(q) x - C(q) x' with
 (x, v); the limit is the largest dt at which its spectral radius stays <= 1 for every q.
 Rigid clumps have larger effective masses at their elements (1/m_eff = 1/M + d^2/I), so a
 monomer packing is the stiffest case.
+
+For 'verlet' the linear analysis is not enough: its predicted velocity (v + dt a, with the
+acceleration of the previous step) feeds contacts that open and close, and a gravity-loaded
+patch pressed to overlap 0.02 blows up (energy growth) from 0.6 of the linear limit while it
+settles at 0.5 (tests/engine/test_stability.py; Euler settles at 0.95 of its limit). The
+Verlet limit is therefore the linear one times VERLET_SAFETY = 0.5, a measured factor.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ import numpy as np
 
 from .errors import StepTooLarge
 from .params import INTEGRATORS, ContactParams, RunParams
+
+VERLET_SAFETY = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,6 +176,12 @@ def critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
     """Largest stable step for a triangular packing of these contacts [time]."""
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator = {integrator!r}; allowed: {INTEGRATORS}")
+    linear = _critical_dt_cached(contact, integrator)
+    return VERLET_SAFETY * linear if integrator == "verlet" else linear
+
+
+def linear_critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
+    """The linear lattice limit without the Verlet safety factor [time] (for benchmarks)."""
     return _critical_dt_cached(contact, integrator)
 
 

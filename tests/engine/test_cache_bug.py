@@ -18,8 +18,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
-
 import engine
 
 _SCRIPT = textwrap.dedent(

@@ -29,6 +29,7 @@ from engine import (
     check_dt,
     critical_dt,
 )
+from engine.stability import VERLET_SAFETY, linear_critical_dt
 
 
 def _euler_mode_limit(w2: float, c: float) -> float:
@@ -51,7 +52,11 @@ def test_undamped_limit_is_two_over_omega_max(k_g, integrator):
     1e-9 tolerance on the spectral radius, which at a double eigenvalue −1 moves the edge by
     ~1e-9 relative at most)."""
     contact = ContactParams(k_g=k_g, gamma=0.0, gamma_s=0.0, eta=0.0)
-    assert critical_dt(contact, integrator) == pytest.approx(2.0 / math.sqrt(6.0 * k_g), rel=1e-8)
+    linear = linear_critical_dt(contact, integrator)
+    assert linear == pytest.approx(2.0 / math.sqrt(6.0 * k_g), rel=1e-8)
+    # the refused limit: the linear one, times the measured safety factor for verlet
+    factor = VERLET_SAFETY if integrator == "verlet" else 1.0
+    assert critical_dt(contact, integrator) == factor * linear
 
 
 @pytest.mark.parametrize(
@@ -153,14 +158,9 @@ def test_below_the_euler_limit_a_loaded_patch_comes_to_rest():
     assert sim.max_speed() < 1e-10
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine bug: stability.critical_dt('verlet') = 0.1165 at the defaults (2/c_max of the "
-    "linear lattice) is not a safe limit: a gravity-loaded packing at 0.6-0.9 of it never comes "
-    "to rest (contact chatter, max speed ~5e-3) and the run ends in Unstable('energy_growth')",
-)
 def test_below_the_verlet_limit_a_loaded_patch_comes_to_rest():
-    """As above for 'verlet' at 0.9 of its computed limit."""
+    """As above for 'verlet' at 0.9 of its refused limit (0.45 of the linear one: the linear
+    lattice analysis alone allowed steps at which this patch blew up, stability.VERLET_SAFETY)."""
     contact = ContactParams()
     dt = 0.9 * critical_dt(contact, "verlet")
     st = _loaded_patch()
