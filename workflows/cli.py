@@ -223,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="average over this axis (mean, std, count)")
     q.add_argument("--format", choices=("table", "csv", "json"), default="table")
     q.set_defaults(func=cmd_query)
+    p._query_parser = q  # type: ignore[attr-defined]  # main() parses query intermixed
 
     pl = sub.add_parser("plot", help="figures of an archive (PNG or PDF)")
     psub = pl.add_subparsers(dest="kind", required=True)
@@ -252,10 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     try:
         from . import bench
-    except ImportError:
+    except ImportError:  # pragma: no cover - installations without the benchmark module
         bench = None
     if bench is not None and hasattr(bench, "add_engine_parser"):
-        bench.add_engine_parser(sub)
+        b = sub.add_parser("bench", help="performance: element-steps/s, LAMMPS side by side")
+        bsub = b.add_subparsers(dest="bench_command", required=True)
+        bench.add_engine_parser(bsub)
     return p
 
 
@@ -265,7 +268,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .query import QueryError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["query"]:
+        # VAR … may follow the options (repose query A.nc --mean-over seed theta_s)
+        args = parser._query_parser.parse_intermixed_args(argv[1:])  # type: ignore[attr-defined]
+        args.command = "query"
+    else:
+        args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except StudyErrors as e:

@@ -177,8 +177,9 @@ def query_archive(
     df = red[keep].to_dataframe().reset_index()
     for c in red.coords:  # scalar coordinates left by a single-value selection
         if red[c].ndim == 0 and c not in df.columns:
-            df.insert(0, str(c), red[c].item())
-    return df
+            df[str(c)] = red[c].item()
+    coords = [c for c in df.columns if c not in keep]
+    return df[coords + keep]  # coordinates first, then the variables
 
 
 def _fmt(v: Any) -> str:

@@ -39,6 +39,7 @@ RULE = ("sensitive if the axis' main effect is significant against the seed-to-s
         "(F-test, p < {alpha:g}) and the range of its seed means exceeds the seed-to-seed "
         "standard deviation; otherwise not sensitive")
 SALIB_MIN_CASES = 20
+SALIB_RESAMPLES = 20  # bootstrap resamples of the confidence intervals
 
 
 @dataclass
@@ -135,7 +136,6 @@ def analyze(
         da = da.expand_dims(seed_dim, axis=-1)
     da = da.transpose(*axes, seed_dim)
     y = np.asarray(da.values)  # (L1, …, Lk, n_seed)
-    cell_shape = y.shape[:-1]
     finite = np.isfinite(y)
     n_cell = finite.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -160,6 +160,22 @@ def analyze(
         interaction_fraction=math.nan, balanced=balanced, rule=RULE.format(alpha=alpha),
         salib="",
     )
+    with warnings_off():  # all-NaN slices (no finite case at some level) give NaN, silently
+        main_total = _effects(ds, axes, y, cell_mean, grand, ms_within, df_within, sigma_seed,
+                              ss_total, replicated, alpha, var, report, stats)
+    if ss_total > 0:
+        report.interaction_fraction = max(0.0, 1.0 - (main_total + ss_within) / ss_total)
+    if salib:
+        report.salib = _salib(ds, da, axes, seed_dim, report)
+    return report
+
+
+def _effects(ds: Any, axes: Sequence[str], y: np.ndarray, cell_mean: np.ndarray, grand: float,
+             ms_within: float, df_within: int, sigma_seed: float, ss_total: float,
+             replicated: bool, alpha: float, var: str, report: RobustnessReport,
+             stats: Any) -> float:
+    """Append one AxisEffect per axis to the report; return the sum of main-effect SS."""
+    cell_shape = y.shape[:-1]
     var_cells = float(np.nanvar(cell_mean)) if np.isfinite(cell_mean).sum() > 1 else math.nan
     main_total = 0.0
     for k, axis in enumerate(axes):
@@ -209,19 +225,16 @@ def analyze(
             fraction=ss_axis / ss_total if ss_total > 0 else math.nan, S1=s1, ST=st,
             verdict=verdict,
         ))
-    if ss_total > 0:
-        report.interaction_fraction = max(0.0, 1.0 - (main_total + ss_within) / ss_total)
-    if salib:
-        report.salib = _salib(ds, da, axes, seed_dim, report)
-    return report
+    return main_total
 
 
 @contextlib.contextmanager
-def warnings_off() -> Any:
+def warnings_off(category: type[Warning] = RuntimeWarning) -> Any:
+    """Silence warnings of one category (all-NaN slices; SALib's bin-merge notices)."""
     import warnings
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", category)
         yield
 
 
@@ -258,17 +271,26 @@ def _salib(ds: Any, da: Any, axes: Sequence[str], seed_dim: str,
     problem = {"num_vars": len(axes), "names": list(axes),
                "bounds": [[float(c.min()), float(c.max()) if c.max() > c.min() else
                            float(c.min()) + 1.0] for c in x.T]}
+    import warnings
+
     buf = io.StringIO()
     try:
-        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf), warnings_off():
-            res = delta.analyze(problem, x, y[ok], num_resamples=50, seed=1)
+        # SALib resets the warning filters itself ("once"), so record its notices instead
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf), \
+                warnings.catch_warnings(record=True) as notes:
+            res = delta.analyze(problem, x, y[ok], num_resamples=SALIB_RESAMPLES, seed=1)
     except Exception as e:  # SALib refuses some designs (too few samples per bin)
         return f"not computed: SALib delta failed ({type(e).__name__}: {e})"
+    bias = [str(n.message) for n in notes if "Bias" in str(n.message)]
     key = "delta" if "delta" in res else "delta_raw"
     for k, eff in enumerate(report.effects):
         eff.salib_delta = float(res[key][k])
         eff.salib_S1 = float(res["S1"][k])
-    return f"SALib delta.analyze on {int(ok.sum())} cases ({key}, S1)"
+    text = f"SALib delta.analyze on {int(ok.sum())} cases ({key}, S1)"
+    if bias:
+        text += f"; SALib warns of dataset bias for {len(bias)} axes (a grid is not a random "
+        text += "sample: read delta as indicative)"
+    return text
 
 
 def format_report(reports: Sequence[RobustnessReport]) -> str:
