@@ -1,13 +1,13 @@
 """Numba on-disk cache: the order in which processes fill it must not matter (style §3.4–3.8).
 
-``kernels.advance`` and ``kernels.compute_forces`` are cached non-parallel entry points that call
-``_forces``, which calls the ``parallel=True`` loop ``_forces_parallel``. When process A compiles
-``advance`` (and the force loops) alone and process B then loads them from the cache and compiles
-``compute_forces`` on top, a fresh process C whose first kernel call is ``compute_forces``
-(``Simulation.forces()``, or the Verlet start-up in ``Simulation.__init__``) crashes with a
-segmentation fault. This is the pattern of numba issue #8578 (cached outer function calling a
-parallel inner one, failing only when loaded from the cache). Reproduced here in subprocesses
-with a private NUMBA_CACHE_DIR, so the project's cache is not touched.
+Regression test. ``kernels.compute_forces`` used to reach the ``parallel=True`` loop
+``_forces_parallel`` through ``_forces``: when process A compiled ``advance`` alone and process B
+loaded it from the cache and compiled ``compute_forces`` on top, a fresh process C whose first
+kernel call was ``compute_forces`` (``Simulation.forces()``, or the Verlet start-up in
+``Simulation.__init__``) died with a segmentation fault — the pattern of numba issue #8578
+(a cached outer function calling a parallel inner one, failing only when loaded from the cache).
+Fixed in 67e618f (compute_forces uses the serial gather only). Run in subprocesses with a private
+NUMBA_CACHE_DIR, so the project's cache is not touched; it costs three cold compiles (~15 s).
 """
 
 from __future__ import annotations

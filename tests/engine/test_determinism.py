@@ -72,11 +72,8 @@ _SCRIPT = textwrap.dedent(
     import numba
     import numpy as np
     from engine import RunParams, Simulation
-    from scenes import MONOMER, grains
     from test_determinism import FIELDS, _cluster
 
-    # kernels.advance first (the cache-order bug of test_cache_bug.py)
-    Simulation(grains([MONOMER], [[0.0, 0.0]]), run=RunParams()).run(1)
     integrator, out = sys.argv[1], sys.argv[2]
     st, contact = _cluster()
     sim = Simulation(st, contact, RunParams(integrator=integrator, parallel=True))
