@@ -81,12 +81,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     archive = Path(args.output) if args.output else _default_archive(study)
     store_root = Path(args.store) if args.store else default_store(archive)
     done = 0
-    rate, how = DEFAULT_RATE, "assumed"
+    rate, how, typical = DEFAULT_RATE, "assumed", None
     if (store_root / "cases").is_dir():
         st = Store(store_root)
         ids = st.done_ids()
         done = sum(1 for cid in {c.case_id for c in study.cases} if cid in ids)
-        measured = st.measured_rate()
+        measured, typical = st.measured()
         if measured:
             rate, how = measured, "measured in the store"
     workers = args.workers or default_workers()
@@ -99,6 +99,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
           f"{study.protocol} {proto:.3g}); <= {_human_time(total / rate / workers)} on "
           f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
           "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
+    if typical:
+        left = (n_unique - done) * typical
+        print(f"expected from the stored cases: {typical:.3g} element-steps per case, "
+              f"{_human_time(left / rate / workers)} for the {n_unique - done} to run")
     return 0
 
 

@@ -95,7 +95,7 @@ def phase_diagram(
     m = np.asarray(mean.values, dtype=float)
     img = ax.imshow(np.ma.masked_invalid(m), origin="lower", aspect="auto", cmap=cmap)
     cb = ax.figure.colorbar(img, ax=ax)
-    cb.set_label(f"{_label(ds, var)}, mean over {seed_dim}")
+    cb.set_label(f"{_label(ds, var)}\n(mean over {seed_dim})")
     ax.set_xticks(range(mean.sizes[x]), _ticks(np.asarray(mean[x].values)))
     ax.set_yticks(range(mean.sizes[y]), _ticks(np.asarray(mean[y].values)))
     ax.set_xlabel(_label(ds, x))

@@ -150,22 +150,34 @@ class Store:
         data = json.dumps(record.to_dict(), default=_json_default, allow_nan=True).encode("utf-8")
         return write_atomic(self.path(record.id), data, replace=replace)
 
-    def measured_rate(self, limit: int = 200) -> float | None:
-        """Median element-steps per second of stored ok cases (for cost estimates), or None."""
-        rates = []
+    def measured(self, limit: int = 500) -> tuple[float | None, float | None]:
+        """(median element-steps/s, median element-steps per case incl. its preparation) of
+        the stored ok cases, for cost estimates; None where nothing is stored."""
+        rates, costs = [], []
         for p in sorted(self.cases_dir.glob("*.json"))[:limit]:
             try:
-                v = json.loads(p.read_text(encoding="utf-8")).get("values", {})
+                d = json.loads(p.read_text(encoding="utf-8"))
             except (OSError, ValueError):
                 continue
+            if d.get("status") != "ok":
+                continue
+            v = d.get("values", {})
             steps, t = v.get("element_steps"), v.get("run_time")
-            if isinstance(steps, int | float) and isinstance(t, int | float) and t > 0.05:
-                if math.isfinite(steps) and steps > 0:
-                    rates.append(steps / t)
-        if not rates:
-            return None
-        rates.sort()
-        return rates[len(rates) // 2]
+            prep, prep_t = v.get("prep_element_steps", 0.0), v.get("prep_wall_time", 0.0)
+            if not all(isinstance(x, int | float) and math.isfinite(x)
+                       for x in (steps, t, prep, prep_t)):
+                continue
+            costs.append(steps + prep)
+            if t + prep_t > 0.05 and steps + prep > 0:
+                rates.append((steps + prep) / (t + prep_t))
+        return _median(rates), _median(costs)
+
+
+def _median(xs: list[float]) -> float | None:
+    if not xs:
+        return None
+    xs = sorted(xs)
+    return xs[len(xs) // 2]
 
 
 def _pid_alive(pid: int) -> bool:
