@@ -106,11 +106,11 @@ def test_step_beyond_limit_is_refused_naming_the_limit(integrator):
     assert check_dt(contact, RunParams(integrator=integrator)) == limit
 
 
-def _loaded_patch(seed: int = 0):
-    """30 monomers on a triangular lattice pressed to spacing 0.78 (overlap 0.02) in a lined
-    box, jittered by 0.005 to seed every mode; SPEC default forces, gravity on."""
+def _loaded_patch(seed: int = 0, spacing: float = 0.78):
+    """30 monomers on a triangular lattice pressed to ``spacing`` (0.78: overlap 0.02) in a
+    lined box, jittered by 0.005 to seed every mode; gravity on."""
     rng = np.random.default_rng(seed)
-    centres, walls = triangular_patch(5, 6, 0.78, rng, jitter=0.005)
+    centres, walls = triangular_patch(5, 6, spacing, rng, jitter=0.005)
     return grains([MONOMER] * len(centres), centres, walls=walls)
 
 
@@ -158,12 +158,30 @@ def test_below_the_euler_limit_a_loaded_patch_comes_to_rest():
     assert sim.max_speed() < 1e-10
 
 
-def test_below_the_verlet_limit_a_loaded_patch_comes_to_rest():
-    """As above for 'verlet' at 0.9 of its refused limit (0.45 of the linear one: the linear
-    lattice analysis alone allowed steps at which this patch blew up, stability.VERLET_SAFETY)."""
-    contact = ContactParams()
-    dt = 0.9 * critical_dt(contact, "verlet")
-    st = _loaded_patch()
-    sim = Simulation(st, contact, RunParams(dt=dt, integrator="verlet"))
-    sim.run(20_000, until=lambda s: s.max_speed() < 1e-10, until_every=500)
-    assert sim.max_speed() < 1e-10
+@pytest.mark.parametrize(
+    ("k_g", "spacing", "fraction"),
+    [
+        (20.0, 0.78, 0.9),
+        pytest.param(
+            50.0, 0.795, 0.95,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="engine bug: VERLET_SAFETY = 0.5 was measured at k_g = 20 only; at "
+                "k_g = 50 a loaded patch at 0.95 of critical_dt('verlet') (0.475 of the linear "
+                "limit) chatters forever (max speed ~1e-4 for 80000 steps; euler at the same dt "
+                "settles in < 10000), and the energy check does not flag it",
+            ),
+        ),
+    ],
+)
+def test_below_the_verlet_limit_a_loaded_patch_comes_to_rest(k_g, spacing, fraction):
+    """As above for 'verlet' at a fraction of its refused limit (0.5 of the linear one: the
+    linear lattice analysis alone allowed steps at which this patch blew up,
+    stability.VERLET_SAFETY). Semi-implicit Euler at the same step settles in both cases."""
+    contact = ContactParams(k_g=k_g)
+    dt = fraction * critical_dt(contact, "verlet")
+    for integrator in ("euler", "verlet"):
+        st = _loaded_patch(0, spacing)
+        sim = Simulation(st, contact, RunParams(dt=dt, integrator=integrator))
+        sim.run(20_000, until=lambda s: s.max_speed() < 1e-10, until_every=500)
+        assert sim.max_speed() < 1e-10, integrator
