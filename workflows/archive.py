@@ -190,6 +190,7 @@ def write_archive(ds: Any, path: str | Path) -> Path:
     """Write the Dataset to ``path`` (netCDF4) via a temporary file and an atomic rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
@@ -200,6 +201,20 @@ def write_archive(ds: Any, path: str | Path) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def _remove_stale_tmp(path: Path) -> None:
+    """Remove temporary archives left by killed writers (their pid no longer runs)."""
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:-4]
+        if not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except PermissionError:  # pragma: no cover - someone else's live process
+            continue
 
 
 def open_archive(path: str | Path) -> Any:

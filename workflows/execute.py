@@ -312,7 +312,8 @@ def _run_dask(study: Any, todo: list[Any], store: Store, finish: Callable,
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
         where = scheduler or f"LocalCluster of {n_workers} workers (1 thread each)"
-        progress.message(f"running on {where}" + (f"; dashboard {dash}" if dash else ""))
+        progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
+                                                     "no dashboard (needs bokeh)"))
         token = uuid.uuid4().hex[:8]
         by_stage: dict[str, list[Any]] = {}
         for c in todo:

@@ -129,9 +129,14 @@ class Case:
 
 
 def _values(
-    file: str, key: str, spec: Any, path: str, schema: Schema, errors: list[StudyError]
+    file: str, key: str, spec: Any, path: str, schema: Schema, errors: list[StudyError],
+    distinct: bool = True,
 ) -> tuple[Any, ...] | None:
-    """The values of one axis spec, or None after appending errors."""
+    """The values of one axis spec, or None after appending errors.
+
+    A plain axis needs distinct values (they are its coordinate); a zip member may repeat
+    values (``preparation = ["lattice", "lattice", "drop"]`` next to ``aspect = [1, 2, 3]``).
+    """
     p = schema.params[path]
     forms = ("a list of values, a range table {start, stop, num[, scale = \"log\"]} or "
              "{start, stop, step}")
@@ -153,7 +158,7 @@ def _values(
             except TypeError as e:
                 errors.append(StudyError(file, key, spec, f"a list of {e}"))
                 return None
-        if len(set(out)) != len(out):
+        if distinct and len(set(out)) != len(out):
             errors.append(StudyError(file, key, spec, "distinct values (a value repeats)"))
             return None
         return tuple(out)
@@ -281,7 +286,7 @@ def parse_grid(
                     path = resolve(mkey, shown, mspec)
                     if path is None:
                         continue
-                    vals = _values(file, shown, mspec, path, schema, errors)
+                    vals = _values(file, shown, mspec, path, schema, errors, distinct=False)
                     if vals is not None:
                         members.append((path, vals))
                 if len(members) != len(_flatten(members_raw, "", schema)):

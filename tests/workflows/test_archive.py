@@ -118,6 +118,16 @@ def test_missing_cases_are_nan_with_status_missing(tilt_archive, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["partial.nc"]  # no temporary left
 
 
+def test_stale_temporary_archive_of_a_killed_writer_is_removed(tilt_archive, tmp_path):
+    _path, study = tilt_archive
+    stale = tmp_path / ".a.nc.999999999.tmp"
+    stale.write_bytes(b"half an archive")
+    ds = archive.build_dataset(study, {})
+    archive.write_archive(ds, tmp_path / "a.nc")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.nc"]
+    assert (xr.open_dataset(tmp_path / "a.nc").status == "missing").all()
+
+
 def test_outputs_variables_restricts_the_archive(tmp_path):
     p = write_study(tmp_path, BASE + '[outputs]\nvariables = ["theta_s"]\n')
     study = load_study(p)

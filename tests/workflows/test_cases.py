@@ -94,3 +94,17 @@ def test_cost_estimate_is_an_upper_bound_of_a_real_case(tiny_path, method):
     rec = cases.run_case(s.protocol, c.params, c.case_id, stage)
     assert 0 < stage.values["prep_element_steps"] <= prep_bound
     assert 0 < rec.values["tilt_element_steps"] <= tilt_bound * 1.05  # detector-check overrun
+
+
+def test_prepare_protocol_gives_the_packing_and_its_structure(tmp_path):
+    from study_helpers import BASE, TILT_SETTINGS, write_study
+
+    text = BASE.replace('"tilt"', '"prepare"').replace("[protocol]\n" + TILT_SETTINGS, "")
+    s = load_study(write_study(tmp_path, text + "[outputs]\nstructure = true\n"))
+    execute.run_study(s, tmp_path / "p.nc", workers=0, stream=None)
+    ds = open_archive(tmp_path / "p.nc")
+    assert ds.status.item() == "ok"
+    assert ds.prep_n_elements.item() == 40 and 0.0 <= ds.p_d.item() <= 1.0
+    assert "theta_s" not in ds and ds.element_steps.item() == 0.0
+    pk = list((tmp_path / "store" / "packings").glob("*.nc"))
+    assert [p.stem for p in pk] == [ds.stage_id.item()]

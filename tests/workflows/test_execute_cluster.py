@@ -43,6 +43,20 @@ def test_one_and_two_workers_give_the_same_archive(tiny_path, tmp_path, referenc
     assert (a.run_time > 0).all() and (b.run_time > 0).all()
 
 
+def test_local_cluster_workers_run_one_numba_thread(monkeypatch):
+    client, cluster, _dash = execute.start_client(2, None)
+    try:
+        env = client.run(lambda: (os.environ.get("NUMBA_NUM_THREADS"),
+                                  os.environ.get("OMP_NUM_THREADS")))
+        assert len(env) == 2 and set(env.values()) == {("1", "1")}
+        info = client.scheduler_info()["workers"]
+        assert all(w["nthreads"] == 1 for w in info.values())
+        assert all(a.startswith("tcp://127.0.0.1:") for a in info)
+    finally:
+        client.close()
+        cluster.close()
+
+
 def _start(cmd: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=REPO, env=cli_env({"NUMBA_NUM_THREADS": "1"}),
                             stdout=log.open("w"), stderr=subprocess.STDOUT,

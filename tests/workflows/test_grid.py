@@ -81,6 +81,23 @@ def test_zip_group_is_one_dimension():
     assert s.cases[1].params["scene.width"] == 10.0
 
 
+def test_inline_zip_is_one_line():
+    # SPEC §1: the paper's literal scene (10 x 18, r_g = 0.2) next to ours, in one line
+    s = loads_study(BASE.replace("width = 10.0\nheight = 6.0\n", "") + "\n[grid]\n"
+                    "zip.size = {radius = [0.4, 0.2], width = [20.0, 10.0], "
+                    "height = [36.0, 18.0]}\n")
+    assert s.grid.dims == ("size",)
+    assert [(c.params["model.radius"], c.params["scene.width"]) for c in s.cases] == [
+        (0.4, 20.0), (0.2, 10.0)]
+
+
+def test_table1_style_zip_of_shape_and_preparation():
+    s = study('seed = 2\n[grid.zip.grain]\naspect = [1, 2, 3]\n'
+              'preparation = ["lattice", "lattice", "drop"]\n')
+    assert s.grid.dims == ("seed", "grain") and s.n_cases == 6
+    assert [c.point["preparation"] for c in s.cases[:3]] == ["lattice", "lattice", "drop"]
+
+
 def test_hand_counted_mixed_grid():
     # 3 aspects x 2 preparations x 2 zipped (k_g, gamma) pairs x 3 log dts x 5 seeds = 180
     s = study('aspect = [1, 2, 3]\npreparation = ["drop", "lattice"]\n'
