@@ -11,7 +11,8 @@ plate drag makes the fall speed independent of the height after ~1/eta). Two fee
 ``lattice``: grains placed on the triangular lattice of spacing 2 r_g that rests in the floor
 pockets; n-mers along one of the three lattice directions, chosen at random among those that fit
 on free sites, sites scanned bottom-up, left to right; a site no grain fits stays vacant.
-Then the packing relaxes under gravity.
+Each grain centre is then jittered by up to ``jitter`` x 2 r_g (so seeds differ) and the packing
+relaxes under gravity.
 
 Shaking (optional, both): once at rest, the box (every lining element) moves vertically as
 y = A sin(2 pi f t) for a number of periods, as the experiment shook its cell before tilting;
@@ -59,6 +60,9 @@ class PrepareSettings:
         hold: time the rest criterion must hold [time].
         check_every: interval of the rest checks [time].
         max_time: give up settling after this much time in a settling phase [time].
+        jitter: lattice only: each grain's centre is displaced by a uniform random amount in
+            [-jitter, jitter] x 2 r_g per coordinate before the relaxation, so seeds differ as
+            real placements do (0: the perfect, seed-independent crystal) [1].
         shake_cycles: after settling, shake the box vertically for this many periods, then
             settle again (0: no shaking; the experiment shook its cell briefly).
         shake_amplitude: vertical amplitude A of the box motion y = A sin(2 pi f t) [length].
@@ -75,6 +79,7 @@ class PrepareSettings:
     hold: float = 10.0
     check_every: float = 5.0
     max_time: float = 20000.0
+    jitter: float = 0.01
     shake_cycles: int = 0
     shake_amplitude: float = 0.4
     shake_frequency: float = 0.02
@@ -92,6 +97,8 @@ class PrepareSettings:
             raise ValueError(
                 f"PrepareSettings.shake_cycles = {self.shake_cycles!r}; allowed: an integer >= 0"
             )
+        if not (math.isfinite(self.jitter) and 0.0 <= self.jitter <= 0.1):
+            raise ValueError(f"PrepareSettings.jitter = {self.jitter!r}; allowed: [0, 0.1]")
         for name in ("feed_rate", "rest_vmax", "rest_ke", "hold", "check_every", "max_time",
                      "shake_amplitude", "shake_frequency"):
             v = getattr(self, name)
@@ -408,6 +415,7 @@ def prepare(
     t0 = _time.perf_counter()
     if settings.method == "lattice":
         coms, angles = _lattice_grains(box, shape, r, n_grains, rng, box.height - r)
+        coms = coms + rng.uniform(-1.0, 1.0, coms.shape) * settings.jitter * 2.0 * r
         # grains along a lattice direction: the 0°, 60°, 120° choice is the random orientation;
         # the direction of travel along the axis is equivalent by symmetry of a linear n-mer
         state = build_state([shape] * n_grains, coms, angles, wall_pos, wall_id, contact.mass, r,
