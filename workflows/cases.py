@@ -411,6 +411,16 @@ def _structure_function() -> Any:
 STRUCTURE_RENAMED = {"psi6_global": "psi6"}
 
 
+def structure_names() -> list[str]:
+    """Archive names of the structure analysis' scalar results ([] without the module)."""
+    if _structure_function() is None:
+        return []
+    from . import structure
+
+    attrs = getattr(structure, "STRUCTURE_ATTRS", {})
+    return [STRUCTURE_RENAMED.get(k, k) for k in attrs]
+
+
 def structure_variables(packing: Any, radius: float) -> tuple[dict[str, Any], dict[str, dict]]:
     """P_d, psi6 and grain-axis order of a packing (``workflows.structure``), with metadata."""
     from . import structure

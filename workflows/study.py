@@ -62,6 +62,12 @@ PROTOCOL_SETTINGS: dict[str, str | None] = {
     "collapse": "CollapseSettings",
     "prepare": None,
 }
+# protocol name -> engine result class name (its fields are the archive's result variables)
+PROTOCOL_RESULTS: dict[str, str | None] = {
+    "tilt": "TiltResult",
+    "collapse": "CollapseResult",
+    "prepare": None,
+}
 # scene/model keys that are not engine dataclass fields
 RUN_EXCLUDED = ("parallel",)
 PREPARE_RENAMED = {"method": "preparation"}
@@ -279,6 +285,7 @@ class Schema:
     protocol: str
     params: Mapping[str, Param]
     settings_class: type | None
+    result_names: tuple[str, ...] = ()
 
     def table_keys(self, table: str) -> list[str]:
         return [p.path.split(".", 1)[1] for p in self.params.values() if p.table == table]
@@ -375,7 +382,25 @@ def build_schema(protocol: str) -> Schema:
         if p.path in by_path:
             raise RuntimeError(f"study schema: key {p.path} defined twice")  # engine clash
         by_path[p.path] = p
-    return Schema(protocol, by_path, settings_class)
+    return Schema(protocol, by_path, settings_class, _result_names(eng, protocol))
+
+
+def _result_names(eng: Any, protocol: str) -> tuple[str, ...]:
+    """Names a case's results may have (``cases.run_case``): protocol result fields, the
+    packing's ``prep_*``, the structure analysis, run_time and element_steps."""
+    from . import cases
+
+    names: list[str] = []
+    cls = getattr(eng, PROTOCOL_RESULTS[protocol] or "", None)
+    if cls is not None and dataclasses.is_dataclass(cls):
+        names += [f.name for f in dataclasses.fields(cls)]
+    info = getattr(eng, "PrepareInfo", None)
+    if info is not None:
+        names += [f.name if f.name.startswith("prep_") else f"prep_{f.name}"
+                  for f in dataclasses.fields(info)]
+    names += cases.structure_names()
+    names += ["run_time", "element_steps"]
+    return tuple(dict.fromkeys(names))
 
 
 # -------------------------------------------------------------------------------- study
@@ -646,6 +671,12 @@ def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = ()
         errors.append(StudyError(file, "study.protocol", protocol, _engine_message(e)))
         raise StudyErrors(errors) from e
     values = check_values(file, raw, schema, errors)
+    wanted = values.get("outputs.variables") or ()
+    unknown = [v for v in wanted if v not in schema.result_names]
+    if unknown and isinstance(wanted, tuple):
+        errors.append(StudyError(file, "outputs.variables", list(wanted),
+                                 "result variables of protocol '" + protocol + "': "
+                                 + ", ".join(schema.result_names)))
     given = [p for p in schema.params if _is_given(raw, p, schema)]
     check_objects(file, values, schema, given, errors, combined=not errors)
     grid_raw = raw.get("grid", {})

@@ -190,6 +190,13 @@ def test_pile_that_does_not_fit_the_box():
         "s.toml: scene.fill_height = 7.0 — allowed: <= box height - r_g = 5.6"
 
 
+def test_unknown_output_variable():
+    msg = one(BASE + '[outputs]\nvariables = ["theta_s", "angle"]\n')
+    assert msg.startswith('s.toml: outputs.variables = ["theta_s", "angle"] — allowed: result '
+                          "variables of protocol 'tilt': theta_s, found,")
+    assert "prep_n_grains" in msg and "p_d" in msg and "psi6" in msg and "run_time" in msg
+
+
 def test_structure_output_needs_the_analysis(monkeypatch):
     from workflows import cases
 
