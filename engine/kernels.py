@@ -49,28 +49,43 @@ EULER = 0
 VERLET = 1
 
 
-# stage of _half_pass after each grain's rows: Euler step, Verlet kick, or nothing
-_FORCES_ONLY = 2
-
-# Loop structure. Numba increfs and decrefs every array passed to a helper, inlined or not, and
-# LLVM's reference-count pruning removes those pairs only when the helper's control flow is
-# simple: a helper that takes arrays and branches around a loop keeps ~20 ns of atomic updates per
-# call (measured; the original Euler loop spent 150 ns per grain there). So helpers that take
-# arrays are straight-line code or plain loops without branches, every branch that matters sits
-# in a top-level function, and the pair loop, which branches, is written out in each of the three
-# force loops. Neighbour indices are used as unsigned integers, so that Numba emits no
-# negative-index wraparound for the gathers of the pair loop.
+# Loop structure. Numba increfs and decrefs the arrays passed to a helper, inlined or not, and
+# LLVM's reference-count pruning removes those pairs only when the control flow around them is
+# simple; where it is not, every call costs atomic updates (measured: 150 ns per grain in the
+# first Euler loop, ~10 ns per element for one surviving pair). So the hot loops index arrays only
+# in the top-level functions below, and the helpers they call take and return scalars: the
+# physics of a pair, a wall, a grain step, an element placement is written once, in a helper, and
+# the loads and stores around it are written out in each loop. Neighbour indices are used as
+# unsigned integers, so that Numba emits no negative-index wraparound for the gathers.
 
 
 @njit(**INLINE_FLAGS)
 def _coefs(p):
-    """Loop-invariant pair coefficients: (dia, dia^2, -k_g m, gamma m_d and -gamma_s m_d for
-    mobile-mobile and mobile-immobile pairs)."""
+    """Loop-invariant pair coefficients (see _contact), mobile-mobile and mobile-immobile:
+    (dia, dia^2, -k_g m, (gamma - gamma_s) m_d, same against an immobile element,
+    -gamma_s m_d, same against an immobile element)."""
     dia = 2.0 * p.radius
     md_m = 0.5 * p.mass if p.reduced_mass > 0.0 else p.mass
     md_w = p.mass
-    return (dia, dia * dia, -p.k_g * p.mass, p.gamma * md_m, p.gamma * md_w,
-            -p.gamma_s * md_m, -p.gamma_s * md_w)
+    return (dia, dia * dia, -p.k_g * p.mass, p.gamma * md_m - p.gamma_s * md_m,
+            p.gamma * md_w - p.gamma_s * md_w, -p.gamma_s * md_m, -p.gamma_s * md_w)
+
+
+@njit(**INLINE_FLAGS)
+def _contact(dx, dy, r2, dvx, dvy, dia, km, cn, gsm):
+    """Contact force on i and overlap of a touching pair (r2 < dia^2) [force], [length].
+
+    dx, dy = r_j - r_i; dvx, dvy = v_i - v_j; km = -k_g m; cn = (gamma - gamma_s) m_d;
+    gsm = -gamma_s m_d. SPEC §1's  F = (k_g m (r - 2 r_g) - gamma m_d v_n) n - gamma_s m_d v_t t
+    with v_t t = v_ij - v_n n, i.e. F = (-k_g m ov - cn v_n) n + gsm v_ij: one square root and
+    one division per contact (the divider is the bottleneck of this loop).
+    """
+    r = math.sqrt(r2)
+    inv = 1.0 / r
+    ov = dia - r
+    vn = (dvx * dx + dvy * dy) * inv
+    s = (km * ov - cn * vn) * inv
+    return s * dx + gsm * dvx, s * dy + gsm * dvy, ov
 
 
 @njit(**INLINE_FLAGS)
@@ -103,23 +118,6 @@ def _plane_force(ov, vx, vy, nx, ny, p):
 
 
 @njit(**INLINE_FLAGS)
-def _contact(dx, dy, r2, dvx, dvy, dia, km, gm, gsm):
-    """Contact force on i and overlap of a touching pair (r2 < dia^2) [force], [length].
-
-    dx, dy = r_j - r_i; dvx, dvy = v_i - v_j; km = -k_g m; gm = gamma m_d; gsm = -gamma_s m_d.
-    """
-    r = math.sqrt(r2)
-    nx = dx / r
-    ny = dy / r
-    ov = dia - r
-    vn = dvx * nx + dvy * ny
-    vt = -dvx * ny + dvy * nx
-    fn = km * ov - gm * vn
-    ft = gsm * vt
-    return fn * nx - ft * ny, fn * ny + ft * nx, ov
-
-
-@njit(**INLINE_FLAGS)
 def _check_move(x, y, x_ref, y_ref, limit2):
     """(1 if the move since the last rebuild is non-finite, 1 if it reached the limit)."""
     dx = x - x_ref
@@ -129,10 +127,56 @@ def _check_move(x, y, x_ref, y_ref, limit2):
     return int(not finite), int(finite) * int(not d2 < limit2)
 
 
+@njit(**INLINE_FLAGS)
+def _euler_point(x, y, vx, vy, fx, fy, inv_m, dt):
+    """Semi-implicit Euler of a single element: v += dt F/m, x += dt v.
+
+    Returns (x, y, vx, vy, ax, ay)."""
+    ax = fx * inv_m
+    ay = fy * inv_m
+    vx = vx + dt * ax
+    vy = vy + dt * ay
+    return x + dt * vx, y + dt * vy, vx, vy, ax, ay
+
+
+@njit(**INLINE_FLAGS)
+def _euler_body(x, y, a, vx, vy, w, fx, fy, tq, inv_m, inertia, dt):
+    """Semi-implicit Euler of a rigid grain: V += dt F/M, w += dt T/I, then x, angle.
+
+    Returns (x, y, angle, vx, vy, w, ax, ay, alpha)."""
+    ax = fx * inv_m
+    ay = fy * inv_m
+    al = tq / inertia
+    vx = vx + dt * ax
+    vy = vy + dt * ay
+    w = w + dt * al
+    return x + dt * vx, y + dt * vy, a + dt * w, vx, vy, w, ax, ay, al
+
+
+@njit(**INLINE_FLAGS)
+def _drift(x, y, vx, vy, w, ax, ay, al, dt):
+    """Velocity Verlet first half: V_half = V + dt/2 a, x += dt V_half.
+
+    Returns (x, y, V_half x, V_half y, w_half)."""
+    h = 0.5 * dt
+    vx = vx + h * ax
+    vy = vy + h * ay
+    return x + dt * vx, y + dt * vy, vx, vy, w + h * al
+
+
+@njit(**INLINE_FLAGS)
+def _place_one(c, s, bx, by, x, y, vx, vy, w):
+    """Element of body offset (bx, by) of a grain at (x, y), angle (cos c, sin s), moving at
+    (vx, vy, w): returns its centre and velocity V + w x d."""
+    dx = c * bx - s * by
+    dy = s * bx + c * by
+    return x + dx, y + dy, vx - w * dy, vy + w * dx
+
+
 @njit(**JIT_FLAGS)
 def _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
     # gather, not scatter: one writer per row keeps results independent of thread count
-    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
     for i in range(n_mobile):
         xi = pos[i, 0]
@@ -158,10 +202,10 @@ def _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, forc
             r2 = dx * dx + dy * dy
             if r2 < dia2:
                 mobile = j < n_mobile
-                gm = gm_m if mobile else gm_w
+                cn = cn_m if mobile else cn_w
                 gsm = gs_m if mobile else gs_w
                 ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia, km,
-                                      gm, gsm)
+                                      cn, gsm)
                 fx += ax
                 fy += ay
                 if ov > om:
@@ -173,8 +217,8 @@ def _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, forc
 
 @njit(parallel=True, **JIT_FLAGS)
 def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    # the body of _forces_full under prange (see "Loop structure" on why it is not a helper)
-    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    # the body of _forces_full under prange: bit-identical to it for any thread count
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
     for i in prange(n_mobile):
         xi = pos[i, 0]
@@ -200,10 +244,10 @@ def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, 
             r2 = dx * dx + dy * dy
             if r2 < dia2:
                 mobile = j < n_mobile
-                gm = gm_m if mobile else gm_w
+                cn = cn_m if mobile else cn_w
                 gsm = gs_m if mobile else gs_w
                 ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia, km,
-                                      gm, gsm)
+                                      cn, gsm)
                 fx += ax
                 fy += ay
                 if ov > om:
@@ -213,176 +257,16 @@ def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, 
         ovl[i] = om
 
 
-@njit(**INLINE_FLAGS)
-def _grain_load(g, grain_start, pos, com, force):
-    """Net force and torque about the centre of mass on grain g."""
-    fx = 0.0
-    fy = 0.0
-    tq = 0.0
-    for i in range(grain_start[g], grain_start[g + 1]):
-        dx = pos[i, 0] - com[g, 0]
-        dy = pos[i, 1] - com[g, 1]
-        fx += force[i, 0]
-        fy += force[i, 1]
-        tq += dx * force[i, 1] - dy * force[i, 0]
-    return fx, fy, tq
-
-
-@njit(**INLINE_FLAGS)
-def _place(g, grain_start, body_offset, com, angle, vx, vy, w, pos, vel):
-    """Element positions from the grain's centre and angle; element velocities V + w x d."""
-    c = math.cos(angle[g])
-    s = math.sin(angle[g])
-    cx = com[g, 0]
-    cy = com[g, 1]
-    for i in range(grain_start[g], grain_start[g + 1]):
-        bx = body_offset[i, 0]
-        by = body_offset[i, 1]
-        dx = c * bx - s * by
-        dy = s * bx + c * by
-        pos[i, 0] = cx + dx
-        pos[i, 1] = cy + dy
-        vel[i, 0] = vx - w * dy
-        vel[i, 1] = vy + w * dx
-
-
-# Per-grain steps. "point" is a single-element grain (no rotation, no reduction), "rigid" a
-# clump: force and torque reduction, then the elements placed from the centre and angle with
-# velocities V + w x d. The caller picks one (the branch lives there, see "Loop structure").
-
-
-@njit(**INLINE_FLAGS)
-def _euler_point(g, s, dt, inv_m, fx, fy, pos, vel, com, com_vel, acc):
-    """Semi-implicit Euler, v += dt F/m, x += dt v, for grain g = element s under force (fx, fy)."""
-    ax = fx * inv_m
-    ay = fy * inv_m
-    vx = com_vel[g, 0] + dt * ax
-    vy = com_vel[g, 1] + dt * ay
-    x = com[g, 0] + dt * vx
-    y = com[g, 1] + dt * vy
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    com[g, 0] = x
-    com[g, 1] = y
-    acc[g, 0] = ax
-    acc[g, 1] = ay
-    pos[s, 0] = x
-    pos[s, 1] = y
-    vel[s, 0] = vx
-    vel[s, 1] = vy
-
-
-@njit(**INLINE_FLAGS)
-def _euler_rigid(g, dt, inv_m, grain_start, body_offset, inertia, force, pos, vel, com, angle,
-                 com_vel, omega, acc, alpha):
-    """Semi-implicit Euler for a rigid grain: V += dt F/M, w += dt T/I, then x, angle."""
-    fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
-    ax = fx * inv_m
-    ay = fy * inv_m
-    al = tq / inertia[g]
-    vx = com_vel[g, 0] + dt * ax
-    vy = com_vel[g, 1] + dt * ay
-    w = omega[g] + dt * al
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    omega[g] = w
-    com[g, 0] += dt * vx
-    com[g, 1] += dt * vy
-    angle[g] += dt * w
-    acc[g, 0] = ax
-    acc[g, 1] = ay
-    alpha[g] = al
-    _place(g, grain_start, body_offset, com, angle, vx, vy, w, pos, vel)
-
-
-@njit(**INLINE_FLAGS)
-def _drift_point(g, s, dt, pos, vel, com, com_vel, omega, acc, alpha):
-    """Velocity Verlet first half for grain g = element s (see _drift_all)."""
-    h = 0.5 * dt
-    vx = com_vel[g, 0] + h * acc[g, 0]
-    vy = com_vel[g, 1] + h * acc[g, 1]
-    w = omega[g] + h * alpha[g]
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    omega[g] = w
-    com[g, 0] += dt * vx
-    com[g, 1] += dt * vy
-    pos[s, 0] = com[g, 0]
-    pos[s, 1] = com[g, 1]
-    vel[s, 0] = vx + h * acc[g, 0]
-    vel[s, 1] = vy + h * acc[g, 1]
-
-
-@njit(**INLINE_FLAGS)
-def _drift_rigid(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega, acc,
-                 alpha):
-    """Velocity Verlet first half for a rigid grain (see _drift_all)."""
-    h = 0.5 * dt
-    vx = com_vel[g, 0] + h * acc[g, 0]
-    vy = com_vel[g, 1] + h * acc[g, 1]
-    w = omega[g] + h * alpha[g]
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    omega[g] = w
-    com[g, 0] += dt * vx
-    com[g, 1] += dt * vy
-    angle[g] += dt * w
-    _place(g, grain_start, body_offset, com, angle, vx + h * acc[g, 0], vy + h * acc[g, 1],
-           w + h * alpha[g], pos, vel)
-
-
-@njit(**INLINE_FLAGS)
-def _kick_point(g, s, dt, inv_m, fx, fy, vel, com_vel, acc):
-    """Velocity Verlet second half, a = F/m, v = v_half + dt/2 a, for grain g = element s."""
-    h = 0.5 * dt
-    ax = fx * inv_m
-    ay = fy * inv_m
-    vx = com_vel[g, 0] + h * ax
-    vy = com_vel[g, 1] + h * ay
-    acc[g, 0] = ax
-    acc[g, 1] = ay
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    vel[s, 0] = vx
-    vel[s, 1] = vy
-
-
-@njit(**INLINE_FLAGS)
-def _kick_rigid(g, dt, inv_m, grain_start, body_offset, inertia, force, pos, vel, com, angle,
-                com_vel, omega, acc, alpha):
-    """Velocity Verlet second half for a rigid grain: a = F/M, V = V_half + dt/2 a."""
-    h = 0.5 * dt
-    fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
-    ax = fx * inv_m
-    ay = fy * inv_m
-    al = tq / inertia[g]
-    vx = com_vel[g, 0] + h * ax
-    vy = com_vel[g, 1] + h * ay
-    w = omega[g] + h * al
-    acc[g, 0] = ax
-    acc[g, 1] = ay
-    alpha[g] = al
-    com_vel[g, 0] = vx
-    com_vel[g, 1] = vy
-    omega[g] = w
-    _place(g, grain_start, body_offset, com, angle, vx, vy, w, pos, vel)
-
-
 @njit(**JIT_FLAGS)
-def _half_pass(stage, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
-               body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha, pos_ref,
-               limit2, force, ovl):
-    """Forces over a half list with Newton's third law, fused with the step of each grain.
+def _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+    """Forces over a half list with Newton's third law (serial only).
 
-    Row i of a half list holds mobile j > i and immobile j, so once the rows of grain g are done
-    its forces are complete and its elements are never read again in this pass: the grain is
-    stepped right away (stage EULER: Euler step and move checks; VERLET: the kick), while its data
-    are in cache. Forces and their summation order are those of the unfused loop.
-
-    Returns (number of non-finite moves, number of moves beyond the limit, largest overlap).
+    Row i holds mobile j > i and immobile j. The pairs are visited as one flat sequence
+    (row_of[k] is the row of entry k) and both elements' forces are accumulated in memory: no
+    per-row loop, whose exit the branch predictor misses once per element (measured: 20 % of the
+    step of a settled pile). Summation order: gravity and drag, then the pairs in list order.
     """
-    n_mobile = force.shape[0]
-    dia, dia2, km, gm_m, gm_w, gs_m, gs_w = _coefs(p)
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
     for i in range(n_mobile):
         xi = pos[i, 0]
@@ -403,89 +287,61 @@ def _half_pass(stage, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain
         force[i, 0] = fx
         force[i, 1] = fy
         ovl[i] = om
-    n_bad = 0
-    n_far = 0
-    om_all = 0.0
-    for g in range(grain_start.shape[0] - 1):
-        s = grain_start[g]
-        e = grain_start[g + 1]
-        for i in range(s, e):
-            xi = pos[i, 0]
-            yi = pos[i, 1]
-            vxi = vel[i, 0]
-            vyi = vel[i, 1]
-            fx = 0.0
-            fy = 0.0
-            om = ovl[i]
-            for k in range(nbr_start[i], nbr_start[i + 1]):
-                j = nbr_idx[k]
-                ju = np.uint64(j)
-                dx = pos[ju, 0] - xi
-                dy = pos[ju, 1] - yi
-                r2 = dx * dx + dy * dy
-                if r2 < dia2:
-                    mobile = j < n_mobile
-                    gm = gm_m if mobile else gm_w
-                    gsm = gs_m if mobile else gs_w
-                    ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia,
-                                          km, gm, gsm)
-                    fx += ax
-                    fy += ay
-                    if ov > om:
-                        om = ov
-                    if mobile:
-                        force[ju, 0] -= ax
-                        force[ju, 1] -= ay
-                        if ov > ovl[ju]:
-                            ovl[ju] = ov
-            force[i, 0] += fx
-            force[i, 1] += fy
-            ovl[i] = om
-            if om > om_all:
-                om_all = om
-        if stage == EULER:
-            if e - s == 1:
-                _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
-                             com_vel, acc)
-            else:
-                _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos,
-                             vel, com, angle, com_vel, omega, acc, alpha)
-            for i in range(s, e):
-                b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
-                n_bad += b
-                n_far += f
-        elif stage == VERLET:
-            if e - s == 1:
-                _kick_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], vel, com_vel, acc)
-            else:
-                _kick_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos,
-                            vel, com, angle, com_vel, omega, acc, alpha)
-    return n_bad, n_far, om_all
+    for k in range(row_of.shape[0]):
+        iu = np.uint64(row_of[k])
+        j = nbr_idx[k]
+        ju = np.uint64(j)
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            mobile = j < n_mobile
+            cn = cn_m if mobile else cn_w
+            gsm = gs_m if mobile else gs_w
+            ax, ay, ov = _contact(dx, dy, r2, vel[iu, 0] - vel[ju, 0], vel[iu, 1] - vel[ju, 1],
+                                  dia, km, cn, gsm)
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            if ov > ovl[iu]:
+                ovl[iu] = ov
+            if mobile:
+                force[ju, 0] -= ax
+                force[ju, 1] -= ay
+                if ov > ovl[ju]:
+                    ovl[ju] = ov
+
+
+@njit(**JIT_FLAGS)
+def _rows(nbr_start, n_mobile):
+    """Row of every entry of a CSR list: (nbr_start[n_mobile],) int64."""
+    row_of = np.empty(nbr_start[n_mobile], dtype=np.int64)
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            row_of[k] = i
+    return row_of
 
 
 @njit(**JIT_FLAGS)
 def _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
     """Element forces and overlaps only, serial loops (half list or full-list gather)."""
     if mode == SERIAL_HALF:
-        # rows grouped one per "grain": with _FORCES_ONLY the grouping does not matter
-        rows = np.arange(n_mobile + 1)
-        empty = np.zeros((0, 2))
-        none = np.zeros(0)
-        _half_pass(_FORCES_ONLY, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, 0.0, rows,
-                   empty, none, none, empty, none, empty, none, empty, none, empty, 0.0, force,
-                   ovl)
+        _forces_half(pos, vel, _rows(nbr_start, n_mobile), nbr_idx, n_mobile, planes, p, gx, gy,
+                     force, ovl)
     else:
         _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
 
 
-@njit(**JIT_FLAGS)
-def _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    """Element forces and overlaps only (the Verlet step of the full modes)."""
-    if mode == PARALLEL_FULL:
-        _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
-    else:
-        _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
-                       ovl)
+@njit(**INLINE_FLAGS)
+def _grain_load(g, grain_start, pos, com, force):
+    """Net force and torque about the centre of mass on grain g."""
+    fx = 0.0
+    fy = 0.0
+    tq = 0.0
+    for i in range(grain_start[g], grain_start[g + 1]):
+        fx += force[i, 0]
+        fy += force[i, 1]
+        tq += (pos[i, 0] - com[g, 0]) * force[i, 1] - (pos[i, 1] - com[g, 1]) * force[i, 0]
+    return fx, fy, tq
 
 
 @njit(**JIT_FLAGS)
@@ -499,17 +355,60 @@ def _euler_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel,
         s = grain_start[g]
         e = grain_start[g + 1]
         if e - s == 1:
-            _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
-                         com_vel, acc)
-        else:
-            _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
-                         com, angle, com_vel, omega, acc, alpha)
-        for i in range(s, e):
-            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+            x, y, vx, vy, ax, ay = _euler_point(com[g, 0], com[g, 1], com_vel[g, 0],
+                                                com_vel[g, 1], force[s, 0], force[s, 1],
+                                                inv_mass[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            pos[s, 0] = x
+            pos[s, 1] = y
+            vel[s, 0] = vx
+            vel[s, 1] = vy
+            b, f = _check_move(x, y, pos_ref[s, 0], pos_ref[s, 1], limit2)
             n_bad += b
             n_far += f
-            if ovl[i] > om:
-                om = ovl[i]
+            if ovl[s] > om:
+                om = ovl[s]
+        else:
+            x = com[g, 0]
+            y = com[g, 1]
+            fx = 0.0
+            fy = 0.0
+            tq = 0.0
+            for i in range(s, e):
+                fx += force[i, 0]
+                fy += force[i, 1]
+                tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0]
+            x, y, a, vx, vy, w, ax, ay, al = _euler_body(
+                x, y, angle[g], com_vel[g, 0], com_vel[g, 1], omega[g], fx, fy, tq,
+                inv_mass[g], inertia[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            angle[g] = a
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            omega[g] = w
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            alpha[g] = al
+            c = math.cos(a)
+            sn = math.sin(a)
+            for i in range(s, e):
+                xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y,
+                                              vx, vy, w)
+                pos[i, 0] = xe
+                pos[i, 1] = ye
+                vel[i, 0] = vxe
+                vel[i, 1] = vye
+                b, f = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+                n_bad += b
+                n_far += f
+                if ovl[i] > om:
+                    om = ovl[i]
     return n_bad, n_far, om
 
 
@@ -524,20 +423,60 @@ def _euler_all_parallel(dt, grain_start, body_offset, inv_mass, inertia, force, 
     for g in prange(inv_mass.shape[0]):
         s = grain_start[g]
         e = grain_start[g + 1]
-        if e - s == 1:
-            _euler_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], pos, vel, com,
-                         com_vel, acc)
-        else:
-            _euler_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
-                         com, angle, com_vel, omega, acc, alpha)
         gb = 0
         gf = 0
         go = 0.0
-        for i in range(s, e):
-            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
-            gb += b
-            gf += f
-            go = max(go, ovl[i])
+        if e - s == 1:
+            x, y, vx, vy, ax, ay = _euler_point(com[g, 0], com[g, 1], com_vel[g, 0],
+                                                com_vel[g, 1], force[s, 0], force[s, 1],
+                                                inv_mass[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            pos[s, 0] = x
+            pos[s, 1] = y
+            vel[s, 0] = vx
+            vel[s, 1] = vy
+            gb, gf = _check_move(x, y, pos_ref[s, 0], pos_ref[s, 1], limit2)
+            go = ovl[s]
+        else:
+            x = com[g, 0]
+            y = com[g, 1]
+            fx = 0.0
+            fy = 0.0
+            tq = 0.0
+            for i in range(s, e):
+                fx += force[i, 0]
+                fy += force[i, 1]
+                tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0]
+            x, y, a, vx, vy, w, ax, ay, al = _euler_body(
+                x, y, angle[g], com_vel[g, 0], com_vel[g, 1], omega[g], fx, fy, tq,
+                inv_mass[g], inertia[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            angle[g] = a
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            omega[g] = w
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            alpha[g] = al
+            c = math.cos(a)
+            sn = math.sin(a)
+            for i in range(s, e):
+                xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y,
+                                              vx, vy, w)
+                pos[i, 0] = xe
+                pos[i, 1] = ye
+                vel[i, 0] = vxe
+                vel[i, 1] = vye
+                b, f = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+                gb += b
+                gf += f
+                go = max(go, ovl[i])
         n_bad += gb
         n_far += gf
         om = max(om, go)
@@ -553,39 +492,104 @@ def _drift_all(dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omeg
     V_half + dt/2 a goes into the element velocities, which the velocity-dependent forces use.
     Returns (number of non-finite moves, number of moves beyond the limit).
     """
+    h = 0.5 * dt
     n_bad = 0
     n_far = 0
     for g in range(com.shape[0]):
         s = grain_start[g]
         e = grain_start[g + 1]
+        x, y, vx, vy, w = _drift(com[g, 0], com[g, 1], com_vel[g, 0], com_vel[g, 1], omega[g],
+                                 acc[g, 0], acc[g, 1], alpha[g], dt)
+        com[g, 0] = x
+        com[g, 1] = y
+        com_vel[g, 0] = vx
+        com_vel[g, 1] = vy
+        omega[g] = w
+        pvx = vx + h * acc[g, 0]
+        pvy = vy + h * acc[g, 1]
         if e - s == 1:
-            _drift_point(g, s, dt, pos, vel, com, com_vel, omega, acc, alpha)
-        else:
-            _drift_rigid(g, dt, grain_start, body_offset, pos, vel, com, angle, com_vel, omega,
-                         acc, alpha)
-        for i in range(s, e):
-            b, f = _check_move(pos[i, 0], pos[i, 1], pos_ref[i, 0], pos_ref[i, 1], limit2)
+            pos[s, 0] = x
+            pos[s, 1] = y
+            vel[s, 0] = pvx
+            vel[s, 1] = pvy
+            b, f = _check_move(x, y, pos_ref[s, 0], pos_ref[s, 1], limit2)
             n_bad += b
             n_far += f
+        else:
+            a = angle[g] + dt * w
+            angle[g] = a
+            pw = w + h * alpha[g]
+            c = math.cos(a)
+            sn = math.sin(a)
+            for i in range(s, e):
+                xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y,
+                                              pvx, pvy, pw)
+                pos[i, 0] = xe
+                pos[i, 1] = ye
+                vel[i, 0] = vxe
+                vel[i, 1] = vye
+                b, f = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+                n_bad += b
+                n_far += f
     return n_bad, n_far
 
 
 @njit(**JIT_FLAGS)
 def _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
               com_vel, omega, acc, alpha, ovl):
-    """Velocity Verlet second half of every grain; returns the largest overlap."""
-    om = 0.0
+    """Velocity Verlet second half of every grain, a = F/M, V = V_half + dt/2 a; returns the
+    largest overlap."""
+    h = 0.5 * dt
     for g in range(inv_mass.shape[0]):
         s = grain_start[g]
         e = grain_start[g + 1]
+        inv_m = inv_mass[g]
         if e - s == 1:
-            _kick_point(g, s, dt, inv_mass[g], force[s, 0], force[s, 1], vel, com_vel, acc)
+            ax = force[s, 0] * inv_m
+            ay = force[s, 1] * inv_m
+            vx = com_vel[g, 0] + h * ax
+            vy = com_vel[g, 1] + h * ay
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            vel[s, 0] = vx
+            vel[s, 1] = vy
         else:
-            _kick_rigid(g, dt, inv_mass[g], grain_start, body_offset, inertia, force, pos, vel,
-                        com, angle, com_vel, omega, acc, alpha)
-        for i in range(s, e):
-            if ovl[i] > om:
-                om = ovl[i]
+            x = com[g, 0]
+            y = com[g, 1]
+            fx = 0.0
+            fy = 0.0
+            tq = 0.0
+            for i in range(s, e):
+                fx += force[i, 0]
+                fy += force[i, 1]
+                tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0]
+            ax = fx * inv_m
+            ay = fy * inv_m
+            al = tq / inertia[g]
+            vx = com_vel[g, 0] + h * ax
+            vy = com_vel[g, 1] + h * ay
+            w = omega[g] + h * al
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            alpha[g] = al
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            omega[g] = w
+            c = math.cos(angle[g])
+            sn = math.sin(angle[g])
+            for i in range(s, e):
+                xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y,
+                                              vx, vy, w)
+                pos[i, 0] = xe
+                pos[i, 1] = ye
+                vel[i, 0] = vxe
+                vel[i, 1] = vye
+    om = 0.0
+    for i in range(ovl.shape[0]):
+        if ovl[i] > om:
+            om = ovl[i]
     return om
 
 
@@ -640,6 +644,7 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
     half = mode == SERIAL_HALF
     parallel = mode == PARALLEL_FULL
     inv_mass = 1.0 / mass
+    row_of = _rows(nbr_start, n_mobile) if half else nbr_idx[:0]
     om = 0.0
     phase = start_phase
     for step in range(n_steps):
@@ -647,10 +652,11 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
         gy = -g * math.cos(theta)
         if integrator == EULER:
             if half:
-                n_bad, n_far, om_step = _half_pass(
-                    EULER, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
-                    body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha,
-                    pos_ref, limit2, force, ovl)
+                _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force,
+                                  ovl)
+                n_bad, n_far, om_step = _euler_all(
+                    dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
+                    com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             elif parallel:
                 _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
                                  force, ovl)
@@ -690,15 +696,15 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
                     return REBUILD, step, theta, om, 1
             phase = 0
             if half:
-                _, _, om_step = _half_pass(
-                    VERLET, pos, vel, nbr_start, nbr_idx, planes, p, gx, gy, dt, grain_start,
-                    body_offset, inv_mass, inertia, com, angle, com_vel, omega, acc, alpha,
-                    pos_ref, limit2, force, ovl)
+                _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+            elif parallel:
+                _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
+                                 force, ovl)
             else:
-                _forces(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
-                        ovl)
-                om_step = _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos,
-                                    vel, com, angle, com_vel, omega, acc, alpha, ovl)
+                _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
+                             ovl)
+            om_step = _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos,
+                                vel, com, angle, com_vel, omega, acc, alpha, ovl)
             theta += gravity_rate * dt
             om = max(om, om_step)
             if om_step > p.overlap_max:
