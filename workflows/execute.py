@@ -173,7 +173,7 @@ def start_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any, 
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address="127.0.0.1:0" if _dashboard_ok() else None,
+        dashboard_address="127.0.0.1:0",  # a free loopback port (the HTTP server runs anyway)
         silence_logs=logging.ERROR,
         env=dict(WORKER_ENV),
     )

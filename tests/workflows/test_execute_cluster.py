@@ -58,12 +58,13 @@ def test_local_cluster_workers_run_one_numba_thread(monkeypatch):
 
 
 def _start(cmd: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, cwd=REPO, env=cli_env({"NUMBA_NUM_THREADS": "1"}),
-                            stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    with log.open("w") as fh:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(cmd, cwd=REPO, env=cli_env({"NUMBA_NUM_THREADS": "1"}),
+                                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _stop(proc: subprocess.Popen) -> None:
+    """Stop a process this test started, and its children (its own session)."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGTERM)
         try:
