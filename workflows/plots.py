@@ -165,3 +165,41 @@ def save(ax: Any, path: str | Path) -> Path:
     fig.savefig(path, dpi=150)
     _pyplot().close(fig)
     return path
+
+
+def series(
+    ds: Any, var: str = "v_x", axis: str = "aspect", offset: float = 0.2, time_dim: str = "time",
+    ax: Any = None,
+) -> Any:
+    """A time series per level of ``axis``, offset vertically for clarity (paper Fig. 4).
+
+    Every other axis must have been selected first (e.g. one seed). The largest level is drawn
+    lowest, so with aspect 1, 2, 3 monomers are on top (offset 2 x ``offset``) as in the paper.
+    Returns the Axes.
+    """
+    plt = _pyplot()
+    if var not in ds.data_vars:
+        raise PlotError(f"variable {var!r} is not in the archive; allowed: "
+                        + ", ".join(map(str, ds.data_vars)))
+    da = ds[var].squeeze(drop=True)
+    for d in (axis, time_dim):
+        if d not in da.dims:
+            raise PlotError(f"axis {d!r} is not a dimension of {var}; allowed: "
+                            + ", ".join(map(str, da.dims)))
+    left = [str(d) for d in da.dims if d not in (axis, time_dim)]
+    if left:
+        raise PlotError("axes " + ", ".join(left) + " are not drawn; select one value of each "
+                        "(--where AXIS=VALUE)")
+    if ax is None:
+        _fig, ax = plt.subplots(figsize=(6, 4))
+    levels = np.asarray(da[axis].values).tolist()
+    t = np.asarray(da[time_dim].values, dtype=float)
+    for k, lv in enumerate(levels):
+        y = np.asarray(da.sel({axis: lv}).values, dtype=float)
+        shift = offset * (len(levels) - 1 - k)
+        ax.plot(t, y + shift, lw=1.2 if k == 0 else 0.8,
+                label=f"{axis} = {lv}" + (f" (+{shift:g})" if shift else ""))
+    ax.set_xlabel(_label(ds, time_dim))
+    ax.set_ylabel(_label(ds, var))
+    ax.legend(fontsize=8)
+    return ax

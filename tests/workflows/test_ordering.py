@@ -40,5 +40,5 @@ def test_failed_cases_are_left_out_and_other_axes_are_cells():
 
 
 def test_unknown_names_are_refused():
-    with pytest.raises(KeyError, match="allowed"):
+    with pytest.raises(ValueError, match="allowed"):
         ordering(_ds({1: 1.0, 2: 2.0}, 1.0), var="p_x")
