@@ -166,6 +166,59 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_series(args: argparse.Namespace) -> int:
+    from . import plots
+    from .archive import open_archive
+    from .query import select
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    ax = plots.series(ds, args.var, args.axis, args.offset)
+    print(plots.save(ax, args.output))
+    return 0
+
+
+def cmd_plot_packing(args: argparse.Namespace) -> int:
+    """Fig. 2 style picture of the packing of one case (found through its stage id)."""
+    import numpy as np
+
+    from engine import Packing
+
+    from .archive import open_archive
+    from .packings import load_packing, packing_path
+    from .pictures import packing_figure
+    from .query import QueryError, select
+    from .structure import analyze_structure
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    stages = sorted({str(v) for v in np.asarray(ds["stage_id"].values).ravel() if str(v)})
+    if len(stages) != 1:
+        raise QueryError(f"--where selects {len(stages)} packings; allowed: exactly one "
+                         "(select every axis of the preparation, e.g. aspect and seed)")
+    store = Path(args.store) if args.store else Path(args.archive).parent / "store"
+    packing = Packing.from_arrays(load_packing(packing_path(store / "packings", stages[0])).arrays)
+    s = packing.state
+    result = analyze_structure(s.pos, s.grain_of, s.grain_start, planes=s.planes)
+    fig = packing_figure(s.pos, s.grain_of, s.grain_start, result,
+                         title=f"{packing.shape.name}, seed {packing.seed}: P_d = {result.p_d:.3f} "
+                               f"(bulk {result.p_d_bulk:.3f}), |psi6| = {result.psi6_global:.2f}")
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=150)
+    print(out)
+    return 0
+
+
+def cmd_ordering(args: argparse.Namespace) -> int:
+    from .archive import open_archive
+    from .ordering import format_ordering, ordering
+    from .query import select
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    comps, largest = ordering(ds, args.var, args.axis, alpha=args.alpha)
+    print(format_ordering(comps, largest, args.var, args.axis))
+    return 0
+
+
 def cmd_robustness(args: argparse.Namespace) -> int:
     from . import robustness
     from .archive import open_archive
@@ -247,6 +300,29 @@ def build_parser() -> argparse.ArgumentParser:
         k.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
         k.set_defaults(func=cmd_plot)
 
+    se = psub.add_parser("series", help="a time series per axis level, offset (paper Fig. 4)")
+    se.add_argument("archive")
+    se.add_argument("--var", default="v_x", help="time-series variable (default v_x)")
+    se.add_argument("--axis", default="aspect", help="one curve per value (default aspect)")
+    se.add_argument("--offset", type=float, default=0.2, help="vertical offset between curves")
+    se.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    se.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    se.set_defaults(func=cmd_plot_series)
+    pk = psub.add_parser("packing", help="positions and Delaunay defects of one case's packing")
+    pk.add_argument("archive")
+    pk.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    pk.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    pk.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    pk.set_defaults(func=cmd_plot_packing)
+
+    od = sub.add_parser("ordering", help="is one axis level above the others? (Mann-Whitney)")
+    od.add_argument("archive")
+    od.add_argument("--var", default="theta_s", help="variable (default theta_s)")
+    od.add_argument("--axis", default="aspect", help="levels compared (default aspect)")
+    od.add_argument("--alpha", type=float, default=0.01, help="family-wise level per cell")
+    od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    od.set_defaults(func=cmd_ordering)
+
     rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
     rb.add_argument("archive")
     rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
@@ -263,6 +339,11 @@ def build_parser() -> argparse.ArgumentParser:
         b = sub.add_parser("bench", help="performance: element-steps/s, LAMMPS side by side")
         bsub = b.add_subparsers(dest="bench_command", required=True)
         bench.add_engine_parser(bsub)
+        from . import bench_accuracy, bench_skips, bench_stability
+
+        bench_accuracy.add_accuracy_parser(bsub)
+        bench_stability.add_stability_parser(bsub)
+        bench_skips.add_skips_parser(bsub)
     return p
 
 
