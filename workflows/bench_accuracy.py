@@ -15,7 +15,9 @@ on three levels:
    relaxing under gravity for T_SETTLE; error = RMS over elements of the position difference
    at T_SETTLE, relative to the RMS displacement of the reference over that time.
    'collapse': a lattice column (100 monomers or dimers, 6 wide) whose right wall moves out to
-   30; error = RMS over t <= T_COLLAPSE of V_x(t) - V_x,ref(t), relative to the RMS of V_x,ref.
+   30; error = RMS over t <= T_COLLAPSE of V_x(t) - V_x,ref(t), relative to the RMS of V_x,ref,
+   and the same over the smooth early part t <= T_EARLY (later, intermittent slips make the
+   trajectories diverge: the error there is no longer a discretisation error).
    The collapse packing is prepared once (dt = 0.01, euler) and shared; before each collapse
    the copy's step counter is set to 0, so that 'verlet' computes the acceleration after the
    wall moved instead of reusing the one stored at rest (see ``stale_acceleration``).
@@ -66,8 +68,9 @@ DEFAULT = ("euler", 0.01)
 DT_REF_TRAJ = 0.0003125  # [time]: reference step of level 2 (0.01 / 32)
 DT_REF_THETA = 0.00125  # [time]: reference step of level 3 (0.01 / 8)
 T_SETTLE = 20.0  # [time]
-T_COLLAPSE = 60.0  # [time]
-SAMPLE_COLLAPSE = 0.5  # [time]: V_x sampling interval (a multiple of every dt in DTS)
+T_COLLAPSE = 300.0  # [time]
+T_EARLY = 100.0  # [time]: the early, smooth part of the collapse (before the first slip events)
+SAMPLE_COLLAPSE = 1.0  # [time]: V_x sampling interval (a multiple of every dt in DTS)
 DTHETA = 0.25  # [degree]: quasi-static tilt increment of level 3
 THETA_BOX = (10.0, 16.0)  # level 3 box [length]
 THETA_ELEMENTS = 150
@@ -201,7 +204,7 @@ def _rms(a: np.ndarray) -> float:
 
 def level_trajectory(dts: tuple[float, ...], reps: int, t_settle: float, t_collapse: float,
                      dt_ref: float, shapes: tuple[str, ...],
-                     log: Callable[[str], None]) -> dict[str, Any]:
+                     log: Callable[[str], None], t_early: float = T_EARLY) -> dict[str, Any]:
     """Level 2: settle positions and collapse V_x(t) against the dt_ref verlet run."""
     out: dict[str, Any] = {"dt_ref": dt_ref, "t_settle": t_settle, "t_collapse": t_collapse,
                            "settle": {}, "collapse": {}}
@@ -246,14 +249,19 @@ def level_trajectory(dts: tuple[float, ...], reps: int, t_settle: float, t_colla
                 if tt.shape != t_ref.shape or not np.allclose(tt, t_ref):
                     raise RuntimeError(f"collapse sample times differ at dt = {dt:g}")
                 err = _rms(v - v_ref)
+                early = t_ref <= t_early
                 runs[f"{integrator}_{dt:g}"] = {
                     "integrator": integrator, "dt": dt, "rms_vx_error": err,
                     "relative_error": err / scale,
+                    "relative_error_early": _rms((v - v_ref)[early]) / _rms(v_ref[early]),
                     "rms_final_position_error": _rms(np.linalg.norm(pos - p_ref, axis=1)),
                     "cpu_s": median(times)}
         out["collapse"][shape] = {
             "rms_vx_ref": scale,
             "reference_error_estimate": _rms(v_ref_half - v_ref) / scale,
+            "reference_error_estimate_early": _rms((v_ref_half - v_ref)[t_ref <= t_early])
+            / _rms(v_ref[t_ref <= t_early]),
+            "t_early": t_early,
             "runs": runs,
             "stale_acceleration": stale_acceleration(pk, t_collapse, v_ref, scale)}
         log(f"accuracy level 2 collapse {shape}: RMS V_x {scale:.3g}")
@@ -436,6 +444,8 @@ def plot_work_precision(res: dict[str, Any], path: str | Path) -> None:
         series(axes[1], d["runs"], "cpu_s", "relative_error", f"settle {shape}", marks[shape])
     for shape, d in res["trajectory"]["collapse"].items():
         series(axes[2], d["runs"], "cpu_s", "relative_error", f"collapse {shape}", marks[shape])
+        series(axes[2], d["runs"], "cpu_s", "relative_error_early",
+               f"collapse {shape}, t <= {d['t_early']:g}", marks[shape], ":")
     axes[1].set(title="2a. settling pile, positions at T", xlabel="CPU time per run [s]",
                 ylabel="RMS position error / RMS displacement")
     axes[2].set(title="2b. collapse, V_x(t)", xlabel="CPU time per run [s]",
@@ -490,7 +500,8 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
     if 2 in levels:
         res["trajectory"] = level_trajectory(
             dts, reps, 5.0 if quick else T_SETTLE, 10.0 if quick else T_COLLAPSE,
-            0.000625 if quick else DT_REF_TRAJ, ("monomer",) if quick else tuple(SHAPES), log)
+            0.000625 if quick else DT_REF_TRAJ, ("monomer",) if quick else tuple(SHAPES), log,
+            5.0 if quick else T_EARLY)
     if 3 in levels:
         if quick:
             res["theta"] = level_theta(dts, seeds or 2, 1.0, 0.0025, (("monomer", "lattice"),),
@@ -536,12 +547,18 @@ def format_report(res: dict[str, Any]) -> str:
         for part in ("settle", "collapse"):
             for shape, d in tr[part].items():
                 err = "relative_error"
+                early = part == "collapse"
                 lines += ["", f"Level 2, {part} {shape} (ref verlet dt = {tr['dt_ref']:g}; its "
-                          f"error estimate, ref vs 2 dt_ref: {d['reference_error_estimate']:.2e})",
-                          "", "| integrator | dt | relative error | CPU s |", "|---|---|---|---|"]
+                          f"error estimate, ref vs 2 dt_ref: {d['reference_error_estimate']:.2e}"
+                          + (f", early {d['reference_error_estimate_early']:.2e})" if early
+                             else ")"), "",
+                          "| integrator | dt | relative error |"
+                          + (f" early (t <= {d['t_early']:g}) |" if early else "") + " CPU s |",
+                          "|---|---|---|---|" + ("---|" if early else "")]
                 for r in d["runs"].values():
                     lines.append(f"| {r['integrator']} | {r['dt']:g} | {r[err]:.2e} | "
-                                 f"{r['cpu_s']:.3f} |")
+                                 + (f"{r['relative_error_early']:.2e} | " if early else "")
+                                 + f"{r['cpu_s']:.3f} |")
     if "theta" in res:
         th = res["theta"]
         for pile, d in th["piles"].items():

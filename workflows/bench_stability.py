@@ -17,9 +17,13 @@ engine.stability.VERLET_SAFETY):
    xarray Dataset (dimension ``case``), written with netCDF4 to a temporary archive and opened
    again, and the non-finite values in it are counted (``nonfinite_values_archived``: 0).
 2. Measured limit. Per integrator and loaded scene, the largest multiple of critical_dt at which
-   the scene runs N steps stably with ``check_step=False``: a scan of multiples, then bisection
-   between the last stable and the first unstable scanned multiple. Reported beside the computed
+   the scene runs N steps (and at least T_REST time units) stably with ``check_step=False``: a
+   scan of multiples, then bisection between the last stable and the first unstable scanned
+   multiple. Reported beside the computed
    limit (``critical_dt``) and, for 'verlet', the linear lattice limit (``linear_critical_dt``).
+   Between "comes to rest" and "blows up" lies a band of steps at which the scene neither blows
+   up nor comes to rest (it chatters at speeds ~1e-3, bounded, so no engine check fires): the
+   rest limit (fastest element below AT_REST_SPEED after the N steps) is bisected the same way.
 3. Long run. The settled 100-element piles run for 10^7 steps (``--quick``: 10^5) at the
    default step, both integrators, with the engine's own checks on: the largest displacement of
    any element from its start, the largest kinetic energy per element and the energy change.
@@ -72,6 +76,7 @@ SCAN: tuple[float, ...] = (0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 2.5, 
 QUICK_SCAN: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 3.0)
 ENERGY_CHECK_EVERY = 500
 AT_REST_SPEED = 1e-8  # [length/time]: "came to rest" in the limit scan
+T_REST = 2000.0  # [time]: a limit trial runs at least this long, so that it can come to rest
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -129,7 +134,8 @@ def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
     """Run ``steps`` steps of a copy of state0; return the outcome and what was seen.
 
     Returns:
-        dict: outcome (one of OUTCOMES), steps_run, unstable_step (-1 if none), reason and
+        dict: outcome (one of OUTCOMES), steps_run, unstable_step (steps into the run at which
+        engine.Unstable was raised; -1 if none), reason and
         diagnosis (text, empty when stable), ke_max, ke_mean_max [mass length^2/time^2],
         disp_max [length], max_overlap [length], final_max_speed [length/time].
     """
@@ -139,6 +145,7 @@ def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
                            "reason": "", "diagnosis": "", "ke_max": 0.0, "ke_mean_max": 0.0,
                            "disp_max": 0.0, "max_overlap": 0.0, "final_max_speed": 0.0}
     state = state0.copy()
+    step0 = state.step
     run = RunParams(dt=dt, integrator=integrator, energy_check_every=ENERGY_CHECK_EVERY)
     try:
         sim = Simulation(state, contact, run, check_step=check_step)
@@ -156,7 +163,8 @@ def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
             raise _SilentNonfinite("non-finite state at the end not stopped by the engine")
         out["final_max_speed"] = sim.max_speed()
     except Unstable as e:
-        out.update(outcome=f"unstable_{e.reason}", unstable_step=int(e.step), reason=e.reason,
+        out.update(outcome=f"unstable_{e.reason}", unstable_step=int(e.step) - step0,
+                   reason=e.reason,
                    diagnosis=e.diagnosis)
     except _SilentNonfinite as e:
         out.update(outcome="silent_nonfinite", reason="silent_nonfinite", diagnosis=str(e))
@@ -212,8 +220,9 @@ def _zeta(contact: Any) -> float:
 
 # ----------------------------------------------------------------------------- limits
 def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, ...],
-                   bisections: int = 7) -> dict[str, Any]:
-    """Part 2: largest multiple of critical_dt at which ``scene`` runs ``steps`` steps stably.
+                   bisections: int = 7, t_rest: float = T_REST) -> dict[str, Any]:
+    """Part 2: largest multiple of critical_dt at which ``scene`` runs ``steps`` steps stably
+    (and at least ``t_rest`` time units), and the largest at which it comes to rest.
 
     Scan ``scan`` (ascending), then bisect between the last stable multiple before the first
     unstable one and that one. Stable means outcome 'stable' with check_step=False.
@@ -226,36 +235,45 @@ def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, .
     limit = critical_dt(contact, integrator)
     points: list[dict[str, Any]] = []
 
-    def trial(m: float) -> bool:
-        r = run_one(state0, contact, integrator, m * limit, steps, check_step=False)
+    def trial(m: float) -> tuple[bool, bool]:
+        n = max(steps, math.ceil(t_rest / (m * limit)))
+        r = run_one(state0, contact, integrator, m * limit, n, check_step=False)
         ok = r["outcome"] == "stable"
-        points.append({"multiple": m, "outcome": r["outcome"],
-                       "at_rest": bool(ok and r["final_max_speed"] < AT_REST_SPEED),
+        rest = bool(ok and r["final_max_speed"] < AT_REST_SPEED)
+        points.append({"multiple": m, "outcome": r["outcome"], "at_rest": rest,
                        "final_max_speed": r["final_max_speed"], "ke_max": r["ke_max"]})
-        return ok
+        return ok, rest
 
-    results = [(m, trial(m)) for m in scan]
-    first_bad = next((i for i, (_, ok) in enumerate(results) if not ok), None)
-    if first_bad is None:
-        lo, hi = scan[-1], math.inf
-    elif first_bad == 0:
-        lo, hi = 0.0, scan[0]
-    else:
-        lo, hi = scan[first_bad - 1], scan[first_bad]
-        for _ in range(bisections):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if trial(mid) else (lo, mid)
-    stable_above = [m for m, ok in results if ok and math.isfinite(hi) and m > hi]
-    rest = [p["multiple"] for p in points if p["at_rest"]]
+    results = [(m, *trial(m)) for m in scan]
+    lo, hi = _bisect(results, 1, trial, bisections)
+    rest_lo, rest_hi = _bisect(results, 2, trial, bisections)
+    stable_above = [m for m, ok, _ in results if ok and math.isfinite(hi) and m > hi]
     return {
         "scene": scene, "integrator": integrator, "contact": contact.as_dict(), "steps": steps,
         "computed_limit": limit, "linear_limit": linear_critical_dt(contact, integrator),
         "measured_multiple": lo, "first_unstable_multiple": hi if math.isfinite(hi) else None,
         "measured_limit": lo * limit,
         "stable_scan_points_above_first_unstable": stable_above,
-        "largest_multiple_at_rest": max(rest) if rest else None,
+        "rest_multiple": rest_lo,
+        "first_not_at_rest_multiple": rest_hi if math.isfinite(rest_hi) else None,
+        "rest_limit": rest_lo * limit,
         "points": sorted(points, key=lambda p: p["multiple"]),
     }
+
+
+def _bisect(results: list[tuple[float, bool, bool]], k: int,
+            trial: Callable[[float], tuple[bool, bool]], n: int) -> tuple[float, float]:
+    """(last multiple with property k, first without) from an ascending scan, then bisected."""
+    first_bad = next((i for i, r in enumerate(results) if not r[k]), None)
+    if first_bad is None:
+        return results[-1][0], math.inf
+    if first_bad == 0:
+        return 0.0, results[0][0]
+    lo, hi = results[first_bad - 1][0], results[first_bad][0]
+    for _ in range(n):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if trial(mid)[k - 1] else (lo, mid)
+    return lo, hi
 
 
 # ----------------------------------------------------------------------------- long run
@@ -410,7 +428,8 @@ def bench_stability(quick: bool = False, long_steps: int | None = None,
     scenes = ("pressed_patch", "mono_lattice") if quick else LIMIT_SCENES
     for integrator in INTEGRATORS:
         for scene in scenes:
-            lim = measured_limit(scene, integrator, steps_b, scan, bisections=3 if quick else 7)
+            lim = measured_limit(scene, integrator, steps_b, scan, bisections=3 if quick else 7,
+                                 t_rest=200.0 if quick else T_REST)
             limits.append(lim)
             log(f"limit {integrator} {scene}: measured {lim['measured_multiple']:.3f} x "
                 f"critical_dt = {lim['measured_limit']:.4g} (computed {lim['computed_limit']:.4g},"
@@ -420,8 +439,11 @@ def bench_stability(quick: bool = False, long_steps: int | None = None,
         mine = [lim for lim in limits if lim["integrator"] == integrator]
         default = [lim for lim in mine if lim["contact"]["k_g"] == 20.0]
         worst = min(default, key=lambda lim: lim["measured_limit"])
+        resting = min(default, key=lambda lim: lim["rest_limit"])
         entry = {"measured_limit": worst["measured_limit"],
                  "measured_multiple": worst["measured_multiple"],
+                 "rest_limit": resting["rest_limit"], "rest_multiple": resting["rest_multiple"],
+                 "rest_limiting_scene": resting["scene"],
                  "computed_limit": worst["computed_limit"],
                  "measured_over_computed": worst["measured_limit"] / worst["computed_limit"],
                  "limiting_scene": worst["scene"], "steps": steps_b,
@@ -511,16 +533,16 @@ def format_report(res: dict[str, Any]) -> str:
             lines.append(f"| {integ} | {m} | " + ", ".join(f"{k} {v}" for k, v in
                                                           sorted(c.items())) + " |")
     lines += ["", "| integrator | scene | computed critical_dt | linear limit | measured limit "
-              "| measured/computed | first unstable multiple | at rest up to |", "|---|---|---|---|"
-              "---|---|---|---|"]
+              "| measured/computed | first unstable multiple | comes to rest below (multiple) |",
+              "|---|---|---|---|---|---|---|---|"]
     for integ, e in res["limits"].items():
         for scene, lim in e["per_scene"].items():
             fu = lim["first_unstable_multiple"]
-            rest = lim["largest_multiple_at_rest"]
+            rest = lim["rest_multiple"]
             lines.append(
                 f"| {integ} | {scene} | {lim['computed_limit']:.4g} | {lim['linear_limit']:.4g} "
                 f"| {lim['measured_limit']:.4g} | {lim['measured_multiple']:.3f} | "
-                f"{'-' if fu is None else f'{fu:.3f}'} | {'-' if rest is None else rest} |")
+                f"{'-' if fu is None else f'{fu:.3f}'} | {rest:.3f} |")
     lines += ["", "| long run | steps | outcome | max displacement | max KE per element "
               "| energy change | M el-steps/CPU-s |", "|---|---|---|---|---|---|---|"]
     for key, lr in res["long_run"].items():
