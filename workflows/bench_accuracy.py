@@ -26,7 +26,9 @@ on three levels:
    drop, ``seeds`` seeds). Each packing is prepared once (dt = 0.01, euler) and tilted with every
    (integrator, dt): the error is the tilt's discretisation error, Theta_s(dt) - Theta_s(ref),
    ref = (verlet, DT_REF_THETA). Set beside the seed-to-seed scatter (standard deviation over
-   seeds of the reference Theta_s). Theta_s of one pile is a multiple of DTHETA, so an error
+   seeds of the reference Theta_s). For the lattice piles the whole case is also run at
+   PIPELINE_DTS ('euler': preparation and tilt at that step, against both at the reference).
+   Theta_s of one pile is a multiple of DTHETA, so an error
    below DTHETA shows as 0 or +-DTHETA per seed: the RMS over seeds is reported with the count
    of seeds that differ.
 
@@ -74,6 +76,7 @@ SAMPLE_COLLAPSE = 1.0  # [time]: V_x sampling interval (a multiple of every dt i
 DTHETA = 0.25  # [degree]: quasi-static tilt increment of level 3
 THETA_BOX = (10.0, 16.0)  # level 3 box [length]
 THETA_ELEMENTS = 150
+PIPELINE_DTS: tuple[float, ...] = (0.04, 0.02, 0.01, 0.005)  # level 3, whole case (lattice)
 SHAPES = {"monomer": 1, "dimer": 2}
 PILES: tuple[tuple[str, str], ...] = (("monomer", "lattice"), ("monomer", "drop"),
                                       ("dimer", "lattice"), ("dimer", "drop"))
@@ -280,9 +283,10 @@ def stale_acceleration(packing: Any, t_end: float, v_ref: np.ndarray, scale: flo
 
 
 # ----------------------------------------------------------------------------- level 3
-def theta_packing(shape: str, method: str, seed: int, n_elements: int) -> Any:
-    """A level-3 pile at rest (prepared at dt = 0.01, euler)."""
-    return scene_packing(SHAPES[shape], method, n_elements, THETA_BOX, seed)
+def theta_packing(shape: str, method: str, seed: int, n_elements: int, dt: float = 0.01,
+                  integrator: str = "euler") -> Any:
+    """A level-3 pile at rest (prepared at dt = 0.01, euler, unless asked otherwise)."""
+    return scene_packing(SHAPES[shape], method, n_elements, THETA_BOX, seed, dt, integrator)
 
 
 def theta_s(packing: Any, integrator: str, dt: float, dtheta: float,
@@ -299,8 +303,14 @@ def theta_s(packing: Any, integrator: str, dt: float, dtheta: float,
 
 
 def theta_task(shape: str, method: str, seed: int, dts: tuple[float, ...], dtheta: float,
-               dt_ref: float, n_elements: int, max_angle: float) -> dict[str, Any]:
-    """One pile of level 3: the references and every (integrator, dt) tilt of it."""
+               dt_ref: float, n_elements: int, max_angle: float,
+               pipeline_dts: tuple[float, ...] = ()) -> dict[str, Any]:
+    """One pile of level 3: the references and every (integrator, dt) tilt of it.
+
+    pipeline_dts: also prepare the pile at each of these steps ('euler') and tilt it at the same
+    step, against preparation and tilt at (verlet, dt_ref): the whole case's error, lattice
+    piles only (a dropped pile prepared at another step is another random pile).
+    """
     pk = theta_packing(shape, method, seed, n_elements)
     th_ref, _, _ = theta_s(pk, "verlet", dt_ref, dtheta, max_angle)
     th_ref_e, _, _ = theta_s(pk, "euler", dt_ref, dtheta, max_angle)
@@ -309,14 +319,31 @@ def theta_task(shape: str, method: str, seed: int, dts: tuple[float, ...], dthet
         for dt in dts:
             th, cpu, _ = theta_s(pk, integrator, dt, dtheta, max_angle)
             runs[f"{integrator}_{dt:g}"] = (th, cpu)
+    pipeline: dict[str, Any] = {}
+    if pipeline_dts and method == "lattice":
+        pk_ref = theta_packing(shape, method, seed, n_elements, dt_ref, "verlet")
+        pipeline["ref"] = theta_s(pk_ref, "verlet", dt_ref, dtheta, max_angle)[0]
+        for dt in pipeline_dts:
+            with cpu_timer() as t:
+                pk_dt = theta_packing(shape, method, seed, n_elements, dt, "euler")
+            th, cpu, _ = theta_s(pk_dt, "euler", dt, dtheta, max_angle)
+            pipeline[f"euler_{dt:g}"] = (th, cpu + t["cpu"])
     return {"shape": shape, "method": method, "seed": seed, "ref": th_ref, "ref_euler": th_ref_e,
-            "runs": runs, "prep_settled": int(pk.info.settled),
+            "runs": runs, "pipeline": pipeline, "prep_settled": int(pk.info.settled),
             "prep_top_height": float(pk.info.top_height)}
+
+
+def _over(error: float, scatter: float) -> float | None:
+    """error / scatter; 0 when the error is 0, None when only the scatter is 0 (undefined)."""
+    if error == 0:
+        return 0.0
+    return error / scatter if scatter > 0 else None
 
 
 def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float,
                 piles: tuple[tuple[str, str], ...], n_elements: int, max_angle: float,
-                log: Callable[[str], None], workers: int = 1) -> dict[str, Any]:
+                log: Callable[[str], None], workers: int = 1,
+                pipeline_dts: tuple[float, ...] = ()) -> dict[str, Any]:
     """Level 3: Theta_s(dt) - Theta_s(ref) per seed, beside the seed scatter, per pile.
 
     ``workers`` > 1 runs the (pile, seed) tasks in that many processes (CPU times stay per
@@ -325,7 +352,7 @@ def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float
     out: dict[str, Any] = {"dt_ref": dt_ref, "dtheta": dtheta, "seeds": seeds,
                            "n_elements": n_elements, "box": list(THETA_BOX), "piles": {},
                            "workers": workers}
-    tasks = [(shape, method, seed, dts, dtheta, dt_ref, n_elements, max_angle)
+    tasks = [(shape, method, seed, dts, dtheta, dt_ref, n_elements, max_angle, pipeline_dts)
              for shape, method in piles for seed in range(seeds)]
     done: list[dict[str, Any]] = []
 
@@ -362,10 +389,25 @@ def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float
                        "error": err.tolist(), "rms_error": rms,
                        "mean_error": float(np.mean(err)),
                        "seeds_differing": int(np.count_nonzero(err != 0)),
-                       "error_over_scatter": rms / scatter if scatter > 0 else None,
+                       "error_over_scatter": _over(rms, scatter),
                        "error_over_dtheta": rms / dtheta,
                        "cpu_s_median": median(cpu), "cpu_s": cpu}
+        pipe: dict[str, Any] = {}
+        if mine[0]["pipeline"]:
+            pref = np.array([r["pipeline"]["ref"] for r in mine])
+            pipe["theta_s_ref"] = pref.tolist()
+            pipe["seed_scatter"] = float(np.std(pref, ddof=1)) if len(mine) > 1 else math.nan
+            for k in mine[0]["pipeline"]:
+                if k == "ref":
+                    continue
+                th = np.array([r["pipeline"][k][0] for r in mine])
+                err = th - pref
+                rms = float(np.sqrt(np.mean(err**2))) if np.all(np.isfinite(err)) else math.nan
+                pipe[k] = {"theta_s": th.tolist(), "error": err.tolist(), "rms_error": rms,
+                           "error_over_scatter": _over(rms, pipe["seed_scatter"]),
+                           "cpu_s_median": median([r["pipeline"][k][1] for r in mine])}
         out["piles"][key] = {
+            "pipeline": pipe,
             "theta_s_ref": ref_a.tolist(), "theta_s_ref_euler": ref_e.tolist(),
             "reference_seeds_euler_differs": int(np.count_nonzero(ref_e != ref_a)),
             "seed_scatter": scatter, "seed_mean": float(np.mean(ref_a)), "runs": runs,
@@ -505,10 +547,10 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
     if 3 in levels:
         if quick:
             res["theta"] = level_theta(dts, seeds or 2, 1.0, 0.0025, (("monomer", "lattice"),),
-                                       60, 45.0, log, workers)
+                                       60, 45.0, log, workers, (0.02,))
         else:
-            res["theta"] = level_theta(dts, seeds or 4, DTHETA, DT_REF_THETA, PILES,
-                                       THETA_ELEMENTS, 70.0, log, workers)
+            res["theta"] = level_theta(dts, seeds or 6, DTHETA, DT_REF_THETA, PILES,
+                                       THETA_ELEMENTS, 70.0, log, workers, PIPELINE_DTS)
         ratio = {}
         for pile, d in res["theta"]["piles"].items():
             ratio[pile] = d["runs"][f"{DEFAULT[0]}_{DEFAULT[1]:g}"]["error_over_scatter"]
@@ -573,6 +615,20 @@ def format_report(res: dict[str, Any]) -> str:
                              f"{r['rms_error']:.3g} | {r['seeds_differing']} | "
                              f"{'-' if eos is None else f'{eos:.3g}'} | "
                              f"{r['cpu_s_median']:.2f} |")
+            pipe = d.get("pipeline") or {}
+            if pipe:
+                lines += ["", f"whole case (preparation and tilt at dt, euler) against both at "
+                          f"the reference: ref {pipe['theta_s_ref']}, scatter "
+                          f"{pipe['seed_scatter']:.3g}", "",
+                          "| dt | Theta_s per seed | RMS error | error/scatter | CPU s |",
+                          "|---|---|---|---|---|"]
+                for k, r in pipe.items():
+                    if not k.startswith("euler_"):
+                        continue
+                    eos = r["error_over_scatter"]
+                    lines.append(f"| {k[6:]} | {r['theta_s']} | {r['rms_error']:.3g} | "
+                                 f"{'-' if eos is None else f'{eos:.3g}'} | "
+                                 f"{r['cpu_s_median']:.2f} |")
         lines += ["", "theta_s_error_over_scatter (euler 0.01): "
                   f"{res['theta_s_error_over_scatter']}",
                   f"cheapest meeting the target: {res['choice']['cheapest_meeting_target']}"]
@@ -605,7 +661,7 @@ def add_accuracy_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="tiny workloads (seconds)")
     p.add_argument("--reps", type=int, default=None, help="timing repeats (median; default 3)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per pile (default 4)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per pile (default 6)")
     p.add_argument("--level", type=int, action="append", choices=(1, 2, 3), default=None,
                    help="run only this level (repeatable; default all)")
     p.add_argument("--workers", type=int, default=1,
