@@ -7,7 +7,8 @@ the free-fall terminal velocity (0, -g/eta) they would have after falling from h
 plate drag makes the fall speed independent of the height after ~1/eta). Two feeds:
   - 'stream': one grain every n/feed_rate time units (feed_rate in elements per time unit,
     so the mass flux is the same for every shape);
-  - 'slow': the next grain is released only when every element is at rest (the slow limit).
+  - 'slow': the next grain is released only when every element is at rest (the slow limit):
+    the fastest element slower than ``release_vmax``.
 ``lattice``: grains placed on the triangular lattice of spacing 2 r_g that rests in the floor
 pockets; n-mers along one of the three lattice directions, chosen at random among those that fit
 on free sites, sites scanned bottom-up, left to right; a site no grain fits stays vacant.
@@ -60,6 +61,9 @@ class PrepareSettings:
         hold: time the rest criterion must hold [time].
         check_every: interval of the rest checks [time].
         max_time: give up settling after this much time in a settling phase [time].
+        release_vmax: 'slow' feed: the next grain is released once the fastest element is
+            slower than this [length/time] (1.2 % of the free-fall speed g/eta by default: the
+            grain before it has landed and stopped; the creep that follows does not count).
         jitter: lattice only: each grain's centre is displaced by a uniform random amount in
             [-jitter, jitter] x 2 r_g per coordinate before the relaxation, so seeds differ as
             real placements do (0: the perfect, seed-independent crystal) [1].
@@ -79,6 +83,7 @@ class PrepareSettings:
     hold: float = 10.0
     check_every: float = 5.0
     max_time: float = 20000.0
+    release_vmax: float = 1e-4
     jitter: float = 0.01
     shake_cycles: int = 0
     shake_amplitude: float = 0.4
@@ -99,8 +104,8 @@ class PrepareSettings:
             )
         if not (math.isfinite(self.jitter) and 0.0 <= self.jitter <= 0.1):
             raise ValueError(f"PrepareSettings.jitter = {self.jitter!r}; allowed: [0, 0.1]")
-        for name in ("feed_rate", "rest_vmax", "rest_ke", "hold", "check_every", "max_time",
-                     "shake_amplitude", "shake_frequency"):
+        for name in ("feed_rate", "release_vmax", "rest_vmax", "rest_ke", "hold", "check_every",
+                     "max_time", "shake_amplitude", "shake_frequency"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PrepareSettings.{name} = {v!r}; allowed: > 0")
@@ -317,6 +322,18 @@ def _shake(sim: Simulation, settings: PrepareSettings) -> None:
     sim.rebuild()
 
 
+def _run_until_quiet(sim: Simulation, settings: PrepareSettings) -> None:
+    """Slow feed: run until the fastest element is below release_vmax (or max_time)."""
+    dt = sim.run_params.dt
+    every = max(1, round(settings.check_every / dt))
+    steps = math.ceil(settings.max_time / dt)
+    done = 0
+    while done < steps:
+        done += sim.run(min(every, steps - done))
+        if sim.max_speed() < settings.release_vmax:
+            return
+
+
 def surface_profile(
     state: State, radius: float, x_lo: float, x_hi: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -489,7 +506,7 @@ def _drop(
         state.time, state.step = time_now, step_now
         sim = Simulation(state, contact, run)
         if settings.feed == "slow":
-            _run_to_rest(sim, settings, settings.max_time)
+            _run_until_quiet(sim, settings)
         elif _g < n_grains - 1:
             sim.run(steps_between)
     assert sim is not None

@@ -107,7 +107,7 @@ def test_packing_round_trip_continues_identically():
 
 
 def test_slow_drop_releases_only_when_everything_rests(monkeypatch):
-    """The 'slow' feed: at every release every element is below the rest speed."""
+    """The 'slow' feed: at every release every element is below the release speed."""
     import engine.preparation as prep
 
     speeds: list[float] = []
@@ -122,7 +122,7 @@ def test_slow_drop_releases_only_when_everything_rests(monkeypatch):
     settings = PrepareSettings(method="drop", n_elements=8, feed="slow", max_time=4000.0)
     pk = prepare(BOX, linear_nmer(2, 0.8), settings=settings, seed=1)
     assert len(speeds) == 3  # grains 2..4 are released into an existing pile
-    assert max(speeds) < settings.rest_vmax
+    assert max(speeds) < settings.release_vmax
     assert pk.info.settled == 1
 
 
