@@ -115,7 +115,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = run_study(
         study, archive, store_root=args.store, workers=args.workers, scheduler=args.scheduler,
         resume=args.resume, retry_failed=args.retry_failed, stream=stream,
-        command=" ".join(["repose", *sys.argv[1:]]),
+        command=" ".join(["repose", *sys.argv[1:]]), archive_only=args.archive_only,
     )
     print(f"archive: {summary.archive}")
     print(f"{summary.n_cases} cases: {summary.n_reused} reused, {summary.n_run} run now "
@@ -264,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip cases already finished in the store (default; --no-resume "
                         "re-runs and replaces them)")
+    r.add_argument("--archive-only", action="store_true",
+                   help="run nothing: write the archive of the cases already in the store "
+                        "(with REPOSE_CODE_VERSION: those an earlier code version computed)")
     r.add_argument("--retry-failed", action="store_true",
                    help="also re-run cases recorded as failed or unstable")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress output")

@@ -207,6 +207,7 @@ def run_study(
     retry_failed: bool = False,
     stream: IO[str] | None = sys.stderr,
     command: str = "",
+    archive_only: bool = False,
 ) -> RunSummary:
     """Run what is missing of a study and write its archive.
 
@@ -220,6 +221,8 @@ def run_study(
         retry_failed: also re-run cases stored as failed or unstable.
         stream: where progress goes (None: silent).
         command: the command line, for provenance.
+        archive_only: run nothing; write the archive of the cases the store already holds
+            (the others are 'missing').
 
     Returns:
         RunSummary.
@@ -228,6 +231,8 @@ def run_study(
     started = provenance.now()
     store = Store(store_root or default_store(archive_path))
     todo, n_reused = _todo(study, store, resume, retry_failed)
+    if archive_only:
+        todo = []
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)
     progress = Progress(len(todo), stream)
     if stream is not None:

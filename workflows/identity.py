@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
@@ -69,9 +70,20 @@ def _package_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
+CODE_VERSION_ENV = "REPOSE_CODE_VERSION"
+
+
 @lru_cache(maxsize=1)
 def code_version() -> str:
-    """'repose <version>+<digest of the result-determining sources>'."""
+    """'repose <version>+<digest of the result-determining sources>'.
+
+    ``REPOSE_CODE_VERSION`` in the environment replaces it; only ``repose run --archive-only``
+    should use that, to assemble the archive of cases an earlier code version computed (the
+    archive's provenance then names that version and nothing is run).
+    """
+    override = os.environ.get(CODE_VERSION_ENV)
+    if override:
+        return override
     try:
         version = metadata.version("repose")
     except metadata.PackageNotFoundError:  # pragma: no cover - running from a checkout
