@@ -257,6 +257,8 @@ def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, .
         "rest_multiple": rest_lo,
         "first_not_at_rest_multiple": rest_hi if math.isfinite(rest_hi) else None,
         "rest_limit": rest_lo * limit,
+        "unstable_below_measured": sorted(p["multiple"] for p in points
+                                          if p["outcome"] != "stable" and p["multiple"] < lo),
         "points": sorted(points, key=lambda p: p["multiple"]),
     }
 

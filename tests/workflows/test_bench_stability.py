@@ -44,9 +44,13 @@ def test_every_case_has_a_stated_outcome(quick):
 
 
 def test_measured_limit_not_below_computed(quick):
-    """The computed limit is safe: the loaded scenes run stably up to (at least) it."""
+    """The computed limit is safe: the loaded scenes run stably up to (at least) it; coming to
+    rest is the stricter property (its limit is never above the blow-up one)."""
     for integ in ("euler", "verlet"):
-        assert quick["limits"][integ]["measured_multiple"] >= 1.0
+        lim = quick["limits"][integ]
+        assert lim["measured_multiple"] >= 1.0
+        for scene in lim["per_scene"].values():
+            assert scene["rest_multiple"] <= scene["first_unstable_multiple"]
 
 
 def test_long_run_bounded(quick):
