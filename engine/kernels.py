@@ -19,7 +19,14 @@ sum d_i x F_i at element centres; single elements carry no rotation at all.
 Two force loops with the same physics: ``_forces_full`` gathers over a full list with one writer
 per row (``_forces_parallel`` runs it under prange, bit-identical for any thread count) and
 ``_forces_half`` uses a half list with Newton's third law (serial only; differs from the gather by
-rounding, because the summation order differs).
+rounding, because the summation order differs). The pair force is written with one square root
+and one division per contact (see ``_contact``); that and the summation orders are the only
+differences, all at rounding level, from the first version of this file.
+
+Performance notes (measured on the benchmark piles, ``repose bench engine``): the per-call NRT
+reference counting of array arguments is kept out of the hot loops (see "Loop structure"); the
+half list is visited as flat pair sequences, not rows; single-element grains take a branch-free
+Euler loop; the grain step and the move/overlap checks share one pass over the grains.
 """
 
 from __future__ import annotations
@@ -258,75 +265,121 @@ def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, 
 
 
 @njit(**JIT_FLAGS)
-def _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
+def _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, track, force, ovl):
     """Forces over a half list with Newton's third law (serial only).
 
-    Row i holds mobile j > i and immobile j. The pairs are visited as one flat sequence
-    (row_of[k] is the row of entry k) and both elements' forces are accumulated in memory: no
-    per-row loop, whose exit the branch predictor misses once per element (measured: 20 % of the
-    step of a settled pile). Summation order: gravity and drag, then the pairs in list order.
+    The list comes as two flat sequences of pairs (see _split_half): mobile-mobile pairs mm
+    (i < j) and mobile-immobile pairs mw, each visited in list order, with the forces of both
+    elements accumulated in memory. No per-row loop, whose exit the branch predictor misses once
+    per element (measured: 20 % of the step of a settled pile), and no test of the kind of
+    partner in the pair loop. Summation order per element: gravity and drag, mobile partners,
+    immobile partners. With ``track`` False, ovl keeps only the flat walls' overlaps (the
+    per-element maxima cost 8 % of the loop); the largest overlap, returned, is always exact.
     """
     dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
-    for i in range(n_mobile):
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        vxi = vel[i, 0]
-        vyi = vel[i, 1]
-        fx, fy = _body_force(vxi, vyi, p, gx, gy)
-        om = 0.0
-        for q in range(planes.shape[0]):
-            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
-            if d < radius:
-                ov = radius - d
-                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
-                fx += ax
-                fy += ay
-                if ov > om:
-                    om = ov
-        force[i, 0] = fx
-        force[i, 1] = fy
-        ovl[i] = om
-    for k in range(row_of.shape[0]):
-        iu = np.uint64(row_of[k])
-        j = nbr_idx[k]
-        ju = np.uint64(j)
+    om_all = 0.0
+    if planes.shape[0] == 0 and not p.coulomb > 0.0:
+        # the common case as a loop LLVM can vectorise (same operations as _body_force)
+        fgx = p.mass * gx
+        fgy = p.mass * gy
+        em = p.eta * p.mass
+        for i in range(n_mobile):
+            force[i, 0] = fgx - em * vel[i, 0]
+            force[i, 1] = fgy - em * vel[i, 1]
+            ovl[i] = 0.0
+    else:
+        for i in range(n_mobile):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            vxi = vel[i, 0]
+            vyi = vel[i, 1]
+            fx, fy = _body_force(vxi, vyi, p, gx, gy)
+            om = 0.0
+            for q in range(planes.shape[0]):
+                d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
+                if d < radius:
+                    ov = radius - d
+                    ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
+                    fx += ax
+                    fy += ay
+                    if ov > om:
+                        om = ov
+            force[i, 0] = fx
+            force[i, 1] = fy
+            ovl[i] = om
+            if om > om_all:
+                om_all = om
+    for k in range(mm.shape[0]):
+        iu = np.uint64(mm[k, 0])
+        ju = np.uint64(mm[k, 1])
         dx = pos[ju, 0] - pos[iu, 0]
         dy = pos[ju, 1] - pos[iu, 1]
         r2 = dx * dx + dy * dy
         if r2 < dia2:
-            mobile = j < n_mobile
-            cn = cn_m if mobile else cn_w
-            gsm = gs_m if mobile else gs_w
             ax, ay, ov = _contact(dx, dy, r2, vel[iu, 0] - vel[ju, 0], vel[iu, 1] - vel[ju, 1],
-                                  dia, km, cn, gsm)
+                                  dia, km, cn_m, gs_m)
             force[iu, 0] += ax
             force[iu, 1] += ay
-            if ov > ovl[iu]:
-                ovl[iu] = ov
-            if mobile:
-                force[ju, 0] -= ax
-                force[ju, 1] -= ay
-                if ov > ovl[ju]:
-                    ovl[ju] = ov
+            force[ju, 0] -= ax
+            force[ju, 1] -= ay
+            if ov > om_all:
+                om_all = ov
+            if track:
+                ovl[iu] = max(ovl[iu], ov)
+                ovl[ju] = max(ovl[ju], ov)
+    for k in range(mw.shape[0]):
+        iu = np.uint64(mw[k, 0])
+        ju = np.uint64(mw[k, 1])
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            ax, ay, ov = _contact(dx, dy, r2, vel[iu, 0] - vel[ju, 0], vel[iu, 1] - vel[ju, 1],
+                                  dia, km, cn_w, gs_w)
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            if ov > om_all:
+                om_all = ov
+            if track:
+                ovl[iu] = max(ovl[iu], ov)
+    return om_all
 
 
 @njit(**JIT_FLAGS)
-def _rows(nbr_start, n_mobile):
-    """Row of every entry of a CSR list: (nbr_start[n_mobile],) int64."""
-    row_of = np.empty(nbr_start[n_mobile], dtype=np.int64)
+def _split_half(nbr_start, nbr_idx, n_mobile):
+    """A half list as two flat int32 pair arrays, in list order: (mobile-mobile (n_mm, 2),
+    mobile-immobile (n_mw, 2)). Built once per advance call (the list changes only between
+    calls)."""
+    nnz = nbr_start[n_mobile]
+    n_w = 0
+    for k in range(nnz):
+        if nbr_idx[k] >= n_mobile:
+            n_w += 1
+    mm = np.empty((nnz - n_w, 2), dtype=np.int32)
+    mw = np.empty((n_w, 2), dtype=np.int32)
+    a = 0
+    b = 0
     for i in range(n_mobile):
         for k in range(nbr_start[i], nbr_start[i + 1]):
-            row_of[k] = i
-    return row_of
+            j = nbr_idx[k]
+            if j < n_mobile:
+                mm[a, 0] = i
+                mm[a, 1] = j
+                a += 1
+            else:
+                mw[b, 0] = i
+                mw[b, 1] = j
+                b += 1
+    return mm, mw
 
 
 @njit(**JIT_FLAGS)
 def _forces_serial(mode, pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
     """Element forces and overlaps only, serial loops (half list or full-list gather)."""
     if mode == SERIAL_HALF:
-        _forces_half(pos, vel, _rows(nbr_start, n_mobile), nbr_idx, n_mobile, planes, p, gx, gy,
-                     force, ovl)
+        mm, mw = _split_half(nbr_start, nbr_idx, n_mobile)
+        _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, True, force, ovl)
     else:
         _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
 
@@ -342,6 +395,32 @@ def _grain_load(g, grain_start, pos, com, force):
         fy += force[i, 1]
         tq += (pos[i, 0] - com[g, 0]) * force[i, 1] - (pos[i, 1] - com[g, 1]) * force[i, 0]
     return fx, fy, tq
+
+
+@njit(**JIT_FLAGS)
+def _euler_points(dt, inv_mass, force, pos, vel, com, com_vel, acc, pos_ref, limit2):
+    """Euler step when every grain is a single element (grain g is element g), with the move
+    checks: (number of non-finite moves, number of moves beyond the limit). No branch: LLVM can
+    vectorise it."""
+    n_bad = 0
+    n_far = 0
+    for g in range(inv_mass.shape[0]):
+        x, y, vx, vy, ax, ay = _euler_point(com[g, 0], com[g, 1], com_vel[g, 0], com_vel[g, 1],
+                                            force[g, 0], force[g, 1], inv_mass[g], dt)
+        com[g, 0] = x
+        com[g, 1] = y
+        com_vel[g, 0] = vx
+        com_vel[g, 1] = vy
+        acc[g, 0] = ax
+        acc[g, 1] = ay
+        pos[g, 0] = x
+        pos[g, 1] = y
+        vel[g, 0] = vx
+        vel[g, 1] = vy
+        b, f = _check_move(x, y, pos_ref[g, 0], pos_ref[g, 1], limit2)
+        n_bad += b
+        n_far += f
+    return n_bad, n_far
 
 
 @njit(**JIT_FLAGS)
@@ -617,7 +696,8 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
     Args:
         pos, vel: (n_elem, 2) element centres [length] and velocities [length/time].
         force: (n_mobile, 2) work array, the last element forces [force].
-        ovl: (n_mobile,) work array, largest overlap of each element at the last force call.
+        ovl: (n_mobile,) work array: largest overlap of each element at the last force call
+            (full-list modes; the half-list Euler step tracks only the overall maximum).
         com, angle, com_vel, omega, acc, alpha, mass, inertia: grain arrays (see State).
         grain_start: (n_grain + 1,) CSR offsets; body_offset: (n_mobile, 2) [length].
         nbr_start, nbr_idx: neighbour list built at pos_ref (neighbors.build_neighbors).
@@ -644,17 +724,27 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
     half = mode == SERIAL_HALF
     parallel = mode == PARALLEL_FULL
     inv_mass = 1.0 / mass
-    row_of = _rows(nbr_start, n_mobile) if half else nbr_idx[:0]
+    if half:
+        mm, mw = _split_half(nbr_start, nbr_idx, n_mobile)
+    else:
+        mm = np.zeros((0, 2), dtype=np.int32)
+        mw = mm
+    points = mass.shape[0] == n_mobile  # every grain a single element
     om = 0.0
     phase = start_phase
     for step in range(n_steps):
         gx = g * math.sin(theta)
         gy = -g * math.cos(theta)
         if integrator == EULER:
-            if half:
-                _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force,
-                                  ovl)
-                n_bad, n_far, om_step = _euler_all(
+            if half and points:
+                om_step = _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy,
+                                       False, force, ovl)
+                n_bad, n_far = _euler_points(dt, inv_mass, force, pos, vel, com, com_vel, acc,
+                                             pos_ref, limit2)
+            elif half:
+                om_step = _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy,
+                                       False, force, ovl)
+                n_bad, n_far, _ = _euler_all(
                     dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
                     com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             elif parallel:
@@ -696,7 +786,8 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
                     return REBUILD, step, theta, om, 1
             phase = 0
             if half:
-                _forces_half(pos, vel, row_of, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+                _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, True, force,
+                             ovl)
             elif parallel:
                 _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
                                  force, ovl)
