@@ -8,10 +8,12 @@ interleaved, medians over ``reps``), the speed-up, and a check that the result i
   steps counted, on a settled pile (150 monomers) and a collapsing one (100 monomers); the
   result: the largest position difference after the run (summation order only).
 - ``rotation``: monomers skip the rigid-body work (no reduction, no rotation). The engine has no
-  switch for it: a grain of one element always takes the point path of the kernels, so a
-  "1-element clump" is a monomer by construction and the skip cannot be turned off. Reported
-  instead, labelled as not a skip measurement: CPU time per element-step of the settled monomer
-  pile beside the settled dimer pile of the same element count in the same box.
+  switch for that: a grain of one element always takes the point path of the kernels, so a
+  "1-element clump" is a monomer by construction. What can be turned off is the all-monomer
+  loop the kernels pick when every grain is one element: the same monomer scene plus one dimer
+  resting 1000 away (touching nothing) runs the general per-grain loop; the result: the
+  monomers' positions are identical. Also shown, labelled indicative (not the same scene): CPU
+  time per element-step of the settled monomer pile beside the dimer pile of the same size.
 - ``tilt_stop``: a quasi-static tilt stops at its avalanche vs the same tilt run to max_angle
   (a detector that cannot fire: displacement threshold 1e9 r_g). The result: the history rows
   before the avalanche step (angle, kinetic energy, fraction moving) are identical.
@@ -20,8 +22,8 @@ interleaved, medians over ``reps``), the speed-up, and a check that the result i
   result: the largest position difference between the two packings and Theta_s of both.
 - ``packing_reuse``: the study runner prepares each stage once and runs every case of the stage
   on it (``cases.run_stage`` + ``cases.run_case``) vs a preparation per case. A tilt study of
-  6 cases in 2 stages (detector displacement x seed). The result: fresh and shared packings are
-  bit-identical and so are the cases' Theta_s.
+  6 cases in 2 stages (detector displacement x seed), lattice and dropped piles. The result:
+  fresh and shared packings are bit-identical and so are the cases' Theta_s.
 - ``structure``: the Delaunay analysis runs only when the study asks for it (outputs.structure)
   vs always; same study, ``run_case`` with and without it. The result: Theta_s unchanged.
 
@@ -99,10 +101,61 @@ def skip_rebuild(steps: int, reps: int) -> dict[str, Any]:
     return out
 
 
+def with_distant_dimer(state: Any) -> Any:
+    """The same monomer state plus one dimer resting on three lining elements 1000 away.
+
+    The dimer touches nothing of the scene, so the monomers' motion is the same; but the scene is
+    no longer all single elements, which sends every grain through the general per-grain loop
+    (branch on grain size) instead of the all-monomer loop the kernels pick by themselves.
+    """
+    from engine import build_state, linear_nmer
+
+    n = state.n_mobile
+    if state.n_grain != n:
+        raise ValueError("with_distant_dimer: the scene must be all monomers")
+    mono, dimer = linear_nmer(1, 0.8), linear_nmer(2, 0.8)
+    y0 = float(np.sqrt(0.8**2 - 0.4**2))  # resting in the pockets of a lining at spacing 0.8
+    far = np.array([[1000.0 + 0.8 * k, 0.0] for k in range(4)])
+    walls = np.concatenate([state.pos[n:], far])
+    wall_id = np.concatenate([state.wall_id, np.zeros(4, dtype=np.int64)])
+    coms = np.concatenate([state.com, [[1001.2, y0]]])
+    st = build_state([mono] * n + [dimer], coms, np.zeros(n + 1), walls, wall_id, 1.0, 0.4,
+                     state.planes)
+    for name in ("com_vel", "acc"):
+        getattr(st, name)[:n] = getattr(state, name)
+    st.vel[:n] = state.vel[:n]
+    st.pos[:n] = state.pos[:n]
+    st.time, st.step, st.gravity_angle = state.time, state.step, state.gravity_angle
+    return st
+
+
 def skip_rotation(steps: int, reps: int) -> dict[str, Any]:
-    """No switch (module docstring); the monomer and dimer piles side by side instead."""
+    """Monomer-only scenes (module docstring): all-monomer loop vs the general per-grain loop,
+    and the monomer and dimer piles side by side (indicative)."""
     mono = scene_packing(1, "lattice", 150, (10.0, 16.0)).state
     dimer = scene_packing(2, "lattice", 150, (10.0, 16.0)).state
+    scenes = {"settled_150_monomers": mono, "collapse_100_monomers": _collapse_start()}
+    out: dict[str, Any] = {"switch": None, "steps": steps, "note": (
+        "no switch for the rotational work itself: a one-element grain always takes the point "
+        "path (no reduction, no rotation), so a 1-element clump is a monomer by construction. "
+        "What can be turned off is the all-monomer loop the kernels choose when every grain is "
+        "a single element: adding one dimer far from the scene (touching nothing) forces the "
+        "general per-grain loop with the same monomer motion.")}
+    for name, st0 in scenes.items():
+        st1 = with_distant_dimer(st0)
+        for st in (st0, st1):
+            _state_run(st, 10, {})
+        on, off = [], []
+        for _ in range(reps):
+            on.append(_state_run(st0, steps, {}))
+            off.append(_state_run(st1, steps, {}))
+        n = st0.n_mobile
+        d = float(np.max(np.abs(on[0][1].pos[:n] - off[0][1].pos[:n])))
+        out[name] = {"cpu_s_skip": median([r[0] for r in on]),
+                     "cpu_s_no_skip": median([r[0] for r in off]),
+                     "speedup": median([r[0] for r in off]) / median([r[0] for r in on]),
+                     "max_position_difference": d,
+                     "bit_identical": bool(np.array_equal(on[0][1].pos[:n], off[0][1].pos[:n]))}
     for st in (mono, dimer):
         _state_run(st, 10, {})
     tm, td = [], []
@@ -111,14 +164,9 @@ def skip_rotation(steps: int, reps: int) -> dict[str, Any]:
         td.append(_state_run(dimer, steps, {})[0])
     ns_m = 1e9 * median(tm) / (steps * mono.n_mobile)
     ns_d = 1e9 * median(td) / (steps * dimer.n_mobile)
-    return {"switch": None,
-            "note": "no switch: a one-element grain always takes the point path "
-                    "(engine.kernels _euler_point/_drift_point/_kick_point); a 1-element clump "
-                    "is a monomer by construction, so the skip cannot be turned off. Shown "
-                    "instead: the same element count as monomers and as dimers (not the same "
-                    "scene: contacts differ too).",
-            "steps": steps, "ns_per_element_step_monomer": ns_m,
-            "ns_per_element_step_dimer": ns_d, "dimer_over_monomer": ns_d / ns_m}
+    out.update(ns_per_element_step_monomer=ns_m, ns_per_element_step_dimer=ns_d,
+               dimer_over_monomer=ns_d / ns_m)
+    return out
 
 
 def skip_tilt_stop(reps: int, dtheta: float, max_angle: float) -> dict[str, Any]:
@@ -204,7 +252,7 @@ protocol = "tilt"
 width = 10.0
 height = 16.0
 n_elements = {n}
-preparation = "lattice"
+preparation = "{preparation}"
 [model]
 dt = 0.01
 [protocol]
@@ -227,7 +275,7 @@ def _load(text: str) -> Any:
         return load_study(p, [])
 
 
-def skip_packing_reuse(n: int, reps: int) -> dict[str, Any]:
+def skip_packing_reuse(n: int, reps: int, preparation: str = "lattice") -> dict[str, Any]:
     """Shared stages vs a preparation per case, through workflows.cases (module docstring).
 
     Per repeat, case by case and interleaved: with the skip, the case's stage is prepared only
@@ -235,7 +283,7 @@ def skip_packing_reuse(n: int, reps: int) -> dict[str, Any]:
     """
     from .cases import run_case, run_stage
 
-    study = _load(STUDY.format(n=n, structure="false"))
+    study = _load(STUDY.format(n=n, structure="false", preparation=preparation))
     cases = list(study.cases)
     c0 = cases[0]  # warm up (imports, kernels) outside the timings
     run_case(study.protocol, c0.params, c0.case_id, run_stage(study.protocol, c0.params,
@@ -272,6 +320,7 @@ def skip_packing_reuse(n: int, reps: int) -> dict[str, Any]:
         off_tot.append(off)
         n_stages = len(stages)
     return {"cases": len(cases), "stages": n_stages, "n_elements": n, "reps": reps,
+            "preparation": preparation,
             "cpu_s_skip": median(on_tot), "cpu_s_no_skip": median(off_tot),
             "speedup": median(off_tot) / median(on_tot),
             "cpu_s_preparation_per_stage": median(prep_t),
@@ -286,8 +335,8 @@ def skip_structure(n: int, reps: int) -> dict[str, Any]:
     """Delaunay analysis only when asked (outputs.structure) vs always."""
     from .cases import run_case, run_stage
 
-    s_off = _load(STUDY.format(n=n, structure="false"))
-    s_on = _load(STUDY.format(n=n, structure="true"))
+    s_off = _load(STUDY.format(n=n, structure="false", preparation="lattice"))
+    s_on = _load(STUDY.format(n=n, structure="true", preparation="lattice"))
     c_off, c_on = s_off.cases[0], s_on.cases[0]
     stage = run_stage(s_off.protocol, c_off.params, c_off.stage_id)
     t_on, t_off = [], []
@@ -325,6 +374,8 @@ def bench_skips(quick: bool = False, reps: int | None = None,
         res["settle_stop"] = skip_settle_stop(reps)
         log("skips: settle_stop done")
     res["packing_reuse"] = skip_packing_reuse(40 if quick else 150, reps)
+    if not quick:
+        res["packing_reuse_drop"] = skip_packing_reuse(150, reps, "drop")
     log("skips: packing_reuse done")
     res["structure"] = skip_structure(40 if quick else 150, reps)
     res["seconds"] = time.perf_counter() - t0
@@ -341,9 +392,15 @@ def format_report(res: dict[str, Any]) -> str:
                     f"{d['cpu_s_skip']:.3f} | {d['cpu_s_no_skip']:.3f} | {d['speedup']:.2f} | "
                     f"max dpos {d['max_position_difference']:.1e} |")
     r = res["rotation"]
-    rows.append(f"| no rotation for monomers: no switch | monomer vs dimer pile, ns/el-step "
-                f"| {r['ns_per_element_step_monomer']:.1f} | {r['ns_per_element_step_dimer']:.1f}"
-                f" | ({r['dimer_over_monomer']:.2f}) | n/a |")
+    for name in ("settled_150_monomers", "collapse_100_monomers"):
+        if name in r:
+            d = r[name]
+            rows.append(f"| all-monomer loop (vs general loop: + 1 distant dimer) | {name}, "
+                        f"{r['steps']} steps | {d['cpu_s_skip']:.3f} | {d['cpu_s_no_skip']:.3f} "
+                        f"| {d['speedup']:.2f} | max dpos {d['max_position_difference']:.1e} |")
+    rows.append(f"| (indicative) monomers vs dimers, ns/el-step, no switch | 150 elements, "
+                f"settled | {r['ns_per_element_step_monomer']:.1f} | "
+                f"{r['ns_per_element_step_dimer']:.1f} | ({r['dimer_over_monomer']:.2f}) | n/a |")
     t = res["tilt_stop"]
     rows.append(f"| tilt stops at avalanche (Theta_s {t['theta_s']:g}) | 150 monomers, "
                 f"steps {t['dtheta']:g} deg to {t['max_angle']:g} | {t['cpu_s_skip']:.2f} | "
@@ -355,11 +412,15 @@ def format_report(res: dict[str, Any]) -> str:
                     f"{d['cpu_s_skip']:.2f} | {d['cpu_s_no_skip']:.2f} | {d['speedup']:.2f} | "
                     f"max dpos {d['max_position_difference']:.1e}, Theta_s "
                     f"{d['theta_s_skip']:g} vs {d['theta_s_no_skip']:g} |")
-    p = res["packing_reuse"]
-    rows.append(f"| packing reused by the cases of a stage | {p['cases']} cases, {p['stages']} "
-                f"stages | {p['cpu_s_skip']:.2f} | {p['cpu_s_no_skip']:.2f} | "
-                f"{p['speedup']:.2f} | packings identical {p['packings_bit_identical']}, "
-                f"Theta_s identical {p['theta_s_identical']} |")
+    for key in ("packing_reuse", "packing_reuse_drop"):
+        if key not in res:
+            continue
+        p = res[key]
+        rows.append(f"| packing reused by the cases of a stage | {p['cases']} cases, "
+                    f"{p['stages']} stages, {p['n_elements']} el., {p.get('preparation', '')} | "
+                    f"{p['cpu_s_skip']:.2f} | {p['cpu_s_no_skip']:.2f} | {p['speedup']:.2f} | "
+                    f"packings identical {p['packings_bit_identical']}, Theta_s identical "
+                    f"{p['theta_s_identical']} |")
     s = res["structure"]
     rows.append(f"| Delaunay only when asked | one case | {s['cpu_s_skip']:.2f} | "
                 f"{s['cpu_s_no_skip']:.2f} | {s['speedup']:.2f} | Theta_s identical "

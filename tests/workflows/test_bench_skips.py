@@ -29,9 +29,13 @@ def test_packing_reuse_is_bit_identical():
     assert res["packings_bit_identical"] and res["theta_s_identical"]
 
 
-def test_rotation_has_no_switch():
-    res = bk.skip_rotation(200, 1)
+def test_rotation_has_no_switch_and_the_monomer_loop_changes_nothing():
+    """No switch for the rotational work; the all-monomer loop vs the general loop (one distant
+    dimer added) leaves the monomers' motion unchanged to rounding."""
+    res = bk.skip_rotation(300, 1)
     assert res["switch"] is None and "no switch" in res["note"]
+    for name in ("settled_150_monomers", "collapse_100_monomers"):
+        assert res[name]["max_position_difference"] < 1e-12
 
 
 def test_cli_wiring():
