@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Tables and figures of results/ from the study archives in runs/ (see results/README.md).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+R=results
+if [ -f runs/table1.nc ]; then
+  cp runs/table1.nc $R/table1.nc
+  repose query runs/table1.nc --mean-over seed theta_s p_d p_d_bulk theta_moving psi6 axis_order_s > $R/table1.txt
+  repose ordering runs/table1.nc --var theta_s --axis aspect > $R/table1_ordering.txt
+  repose plot line runs/table1.nc --x aspect --hue preparation -o $R/table1_theta_s.png
+  for a in 1 2 3; do for p in lattice drop; do
+    repose plot packing runs/table1.nc --where aspect=$a --where preparation=$p --where seed=0 -o $R/fig2_aspect${a}_${p}.png
+  done; done
+fi
+if [ -f runs/readings.nc ]; then
+  cp runs/readings.nc $R/readings_dimer.nc
+  repose query runs/readings.nc --mean-over seed theta_s p_d p_d_bulk theta_moving > $R/readings_dimer.txt
+  repose ordering runs/readings.nc --var theta_s --axis reading > $R/readings_dimer_ordering.txt
+  repose ordering runs/readings.nc --var p_d_bulk --axis reading >> $R/readings_dimer_ordering.txt
+fi
+if [ -f runs/sensitivity.nc ]; then
+  cp runs/sensitivity.nc $R/sensitivity.nc
+  repose robustness runs/sensitivity.nc --where aspect=2 > $R/sensitivity_robustness.txt
+  repose robustness runs/sensitivity.nc --where aspect=1 >> $R/sensitivity_robustness.txt
+fi
+if [ -f runs/collapse.nc ]; then
+  cp runs/collapse.nc $R/collapse.nc
+  repose query runs/collapse.nc --mean-over seed slope_deg vx_std vx_pulse vx_peak_frequency > $R/collapse.txt
+  repose plot series runs/collapse.nc --where seed=0 --where preparation=lattice --offset 0.4 -o $R/fig4_vx_lattice.png
+  repose plot series runs/collapse.nc --where seed=0 --where preparation=drop --offset 0.4 -o $R/fig4_vx_drop.png
+fi
+if [ -f runs/smooth_floor.nc ]; then
+  cp runs/smooth_floor.nc $R/smooth_floor.nc
+  repose query runs/smooth_floor.nc --mean-over seed slope_deg at_rest > $R/smooth_floor.txt
+fi
