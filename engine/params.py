@@ -116,7 +116,7 @@ class RunParams:
 
     dt: float = 0.01
     integrator: str = "euler"
-    skin: float = 0.16
+    skin: float = 0.06
     overlap_max_fraction: float = 0.5
     parallel: bool = False
     newton3: bool = True
