@@ -16,12 +16,15 @@ m_d is the element mass m, or the pair's reduced mass (m/2 for two mobile elemen
 immobile one) when ``p.reduced_mass`` is 1. Rigid grains get F = sum F_i and torque
 sum d_i x F_i at element centres; single elements carry no rotation at all.
 
-Two force loops with the same physics: ``_forces_full`` gathers over a full list with one writer
-per row (``_forces_parallel`` runs it under prange, bit-identical for any thread count) and
-``_forces_half`` uses a half list with Newton's third law (serial only; differs from the gather by
-rounding, because the summation order differs). The pair force is written with one square root
-and one division per contact (see ``_contact``); that and the summation orders are the only
-differences, all at rounding level, from the first version of this file.
+Two force paths with the same physics. Full list (SERIAL_FULL, PARALLEL_FULL): ``_forces_full``
+gathers row by row with one writer per row; in ``advance`` the same sums are formed by computing
+each pair once (``_pair_forces``) and gathering the results row by row (``_gather``), bit for bit
+the per-row loop, and the prange versions of both are bit-identical for any thread count. Half
+list (SERIAL_HALF, the default): ``_forces_half`` applies Newton's third law (serial only; it
+differs from the gather by rounding, because the summation order differs). The pair force is
+written with one square root and one division per contact (see ``_contact``); that and the
+summation orders are the only differences, all at rounding level, from the first version of
+this file.
 
 Performance notes (measured on the benchmark piles, ``repose bench engine``): the per-call NRT
 reference counting of array arguments is kept out of the hot loops (see "Loop structure"); the
@@ -222,48 +225,6 @@ def _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, forc
         ovl[i] = om
 
 
-@njit(parallel=True, **JIT_FLAGS)
-def _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl):
-    # the body of _forces_full under prange: bit-identical to it for any thread count
-    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
-    radius = p.radius
-    for i in prange(n_mobile):
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        vxi = vel[i, 0]
-        vyi = vel[i, 1]
-        fx, fy = _body_force(vxi, vyi, p, gx, gy)
-        om = 0.0
-        for q in range(planes.shape[0]):
-            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
-            if d < radius:
-                ov = radius - d
-                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
-                fx += ax
-                fy += ay
-                if ov > om:
-                    om = ov
-        for k in range(nbr_start[i], nbr_start[i + 1]):
-            j = nbr_idx[k]
-            ju = np.uint64(j)
-            dx = pos[ju, 0] - xi
-            dy = pos[ju, 1] - yi
-            r2 = dx * dx + dy * dy
-            if r2 < dia2:
-                mobile = j < n_mobile
-                cn = cn_m if mobile else cn_w
-                gsm = gs_m if mobile else gs_w
-                ax, ay, ov = _contact(dx, dy, r2, vxi - vel[ju, 0], vyi - vel[ju, 1], dia, km,
-                                      cn, gsm)
-                fx += ax
-                fy += ay
-                if ov > om:
-                    om = ov
-        force[i, 0] = fx
-        force[i, 1] = fy
-        ovl[i] = om
-
-
 @njit(**JIT_FLAGS)
 def _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, track, force, ovl):
     """Forces over a half list with Newton's third law (serial only).
@@ -372,6 +333,155 @@ def _split_half(nbr_start, nbr_idx, n_mobile):
                 mw[b, 1] = j
                 b += 1
     return mm, mw
+
+
+@njit(**JIT_FLAGS)
+def _split_full(nbr_start, nbr_idx, n_mobile):
+    """The pairs of a full list, each once, for the gather of _pair_forces results.
+
+    Returns (pairs, pair_of, sign): pairs (n_pair, 2) int32 with i < j (j mobile or immobile),
+    in list order of row i; for every entry k of the list, pair_of[k] is its pair and sign[k]
+    is +1.0 in the row of the pair's first element and -1.0 in the row of the second (the force
+    on j is exactly minus the force on i, so the gather reproduces the per-row computation bit
+    for bit). Built once per advance call (the list changes only between calls).
+    """
+    nnz = nbr_start[n_mobile]
+    n_pair = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            if nbr_idx[k] > i:
+                n_pair += 1
+    pairs = np.empty((n_pair, 2), dtype=np.int32)
+    pair_of = np.empty(nnz, dtype=np.int32)
+    sign = np.empty(nnz)
+    q = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            if j > i:
+                pairs[q, 0] = i
+                pairs[q, 1] = j
+                pair_of[k] = q
+                sign[k] = 1.0
+                q += 1
+            else:
+                # the pair was numbered in row j < i, which lists i (the list is symmetric)
+                for kk in range(nbr_start[j], nbr_start[j + 1]):
+                    if nbr_idx[kk] == i:
+                        pair_of[k] = pair_of[kk]
+                sign[k] = -1.0
+    return pairs, pair_of, sign
+
+
+@njit(**JIT_FLAGS)
+def _pair_forces(pos, vel, pairs, n_mobile, p, out):
+    """Contact force on the first element of every pair and the overlap: out (n_pair, 3);
+    zeros for pairs not in contact."""
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
+    for q in range(pairs.shape[0]):
+        iu = np.uint64(pairs[q, 0])
+        j = pairs[q, 1]
+        ju = np.uint64(j)
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        ax = 0.0
+        ay = 0.0
+        ov = 0.0
+        if r2 < dia2:
+            mobile = j < n_mobile
+            cn = cn_m if mobile else cn_w
+            gsm = gs_m if mobile else gs_w
+            ax, ay, ov = _contact(dx, dy, r2, vel[iu, 0] - vel[ju, 0], vel[iu, 1] - vel[ju, 1],
+                                  dia, km, cn, gsm)
+        out[q, 0] = ax
+        out[q, 1] = ay
+        out[q, 2] = ov
+
+
+@njit(parallel=True, **JIT_FLAGS)
+def _pair_forces_parallel(pos, vel, pairs, n_mobile, p, out):
+    # the body of _pair_forces under prange: one writer per pair
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
+    for q in prange(pairs.shape[0]):
+        iu = np.uint64(pairs[q, 0])
+        j = pairs[q, 1]
+        ju = np.uint64(j)
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        ax = 0.0
+        ay = 0.0
+        ov = 0.0
+        if r2 < dia2:
+            mobile = j < n_mobile
+            cn = cn_m if mobile else cn_w
+            gsm = gs_m if mobile else gs_w
+            ax, ay, ov = _contact(dx, dy, r2, vel[iu, 0] - vel[ju, 0], vel[iu, 1] - vel[ju, 1],
+                                  dia, km, cn, gsm)
+        out[q, 0] = ax
+        out[q, 1] = ay
+        out[q, 2] = ov
+
+
+@njit(**JIT_FLAGS)
+def _gather(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx, gy, force, ovl):
+    """Element forces from the pair forces fp, summed row by row in list order after gravity,
+    drag and flat walls: the sums of _forces_full, bit for bit (one writer per row)."""
+    radius = p.radius
+    for i in range(n_mobile):
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        om = 0.0
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * pos[i, 0] + planes[q, 1] * pos[i, 1] - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            qu = np.uint64(pair_of[k])
+            sg = sign[k]
+            fx += sg * fp[qu, 0]
+            fy += sg * fp[qu, 1]
+            om = max(om, fp[qu, 2])
+        force[i, 0] = fx
+        force[i, 1] = fy
+        ovl[i] = om
+
+
+@njit(parallel=True, **JIT_FLAGS)
+def _gather_parallel(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx, gy, force,
+                     ovl):
+    # the body of _gather under prange: one writer per row, fixed order
+    radius = p.radius
+    for i in prange(n_mobile):
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        om = 0.0
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * pos[i, 0] + planes[q, 1] * pos[i, 1] - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
+                fx += ax
+                fy += ay
+                if ov > om:
+                    om = ov
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            qu = np.uint64(pair_of[k])
+            sg = sign[k]
+            fx += sg * fp[qu, 0]
+            fy += sg * fp[qu, 1]
+            om = max(om, fp[qu, 2])
+        force[i, 0] = fx
+        force[i, 1] = fy
+        ovl[i] = om
 
 
 @njit(**JIT_FLAGS)
@@ -726,9 +836,14 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
     inv_mass = 1.0 / mass
     if half:
         mm, mw = _split_half(nbr_start, nbr_idx, n_mobile)
+        pairs = np.zeros((0, 2), dtype=np.int32)
+        pair_of = np.zeros(0, dtype=np.int32)
+        sign = np.zeros(0)
     else:
         mm = np.zeros((0, 2), dtype=np.int32)
         mw = mm
+        pairs, pair_of, sign = _split_full(nbr_start, nbr_idx, n_mobile)
+    fp = np.empty((pairs.shape[0], 3))
     points = mass.shape[0] == n_mobile  # every grain a single element
     om = 0.0
     phase = start_phase
@@ -748,14 +863,16 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
                     dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
                     com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             elif parallel:
-                _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
-                                 force, ovl)
+                _pair_forces_parallel(pos, vel, pairs, n_mobile, p, fp)
+                _gather_parallel(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx,
+                                 gy, force, ovl)
                 n_bad, n_far, om_step = _euler_all_parallel(
                     dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
                     com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
             else:
-                _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
-                             ovl)
+                _pair_forces(pos, vel, pairs, n_mobile, p, fp)
+                _gather(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx, gy,
+                        force, ovl)
                 n_bad, n_far, om_step = _euler_all(
                     dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
                     com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
@@ -789,11 +906,13 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
                 _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, True, force,
                              ovl)
             elif parallel:
-                _forces_parallel(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy,
-                                 force, ovl)
+                _pair_forces_parallel(pos, vel, pairs, n_mobile, p, fp)
+                _gather_parallel(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx,
+                                 gy, force, ovl)
             else:
-                _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force,
-                             ovl)
+                _pair_forces(pos, vel, pairs, n_mobile, p, fp)
+                _gather(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx, gy,
+                        force, ovl)
             om_step = _kick_all(dt, grain_start, body_offset, inv_mass, inertia, force, pos,
                                 vel, com, angle, com_vel, omega, acc, alpha, ovl)
             theta += gravity_rate * dt
