@@ -32,6 +32,9 @@ on three levels:
    below DTHETA shows as 0 or +-DTHETA per seed: the RMS over seeds is reported with the count
    of seeds that differ.
 
+Level 4 (``--level 4``, not part of the default run) repeats level 3 on the dropped piles with
+a finer increment FINE_DTHETA, 'euler' only at FINE_DTS, to resolve errors below DTHETA.
+
 The default step's figure ``theta_s_error_over_scatter[pile]`` is the RMS over seeds of
 Theta_s(0.01, euler) - Theta_s(ref) divided by the seed scatter of that pile. The front of each
 level is the set of (integrator, dt) that no other beats in both CPU time and error.
@@ -77,6 +80,10 @@ DTHETA = 0.25  # [degree]: quasi-static tilt increment of level 3
 THETA_BOX = (10.0, 16.0)  # level 3 box [length]
 THETA_ELEMENTS = 150
 PIPELINE_DTS: tuple[float, ...] = (0.04, 0.02, 0.01, 0.005)  # level 3, whole case (lattice)
+# level 4: Theta_s with a finer tilt increment, to resolve errors below DTHETA (dropped piles)
+FINE_DTHETA = 0.05  # [degree]
+FINE_DTS: tuple[float, ...] = (0.04, 0.02, 0.01)
+FINE_PILES: tuple[tuple[str, str], ...] = (("monomer", "drop"), ("dimer", "drop"))
 SHAPES = {"monomer": 1, "dimer": 2}
 PILES: tuple[tuple[str, str], ...] = (("monomer", "lattice"), ("monomer", "drop"),
                                       ("dimer", "lattice"), ("dimer", "drop"))
@@ -304,7 +311,9 @@ def theta_s(packing: Any, integrator: str, dt: float, dtheta: float,
 
 def theta_task(shape: str, method: str, seed: int, dts: tuple[float, ...], dtheta: float,
                dt_ref: float, n_elements: int, max_angle: float,
-               pipeline_dts: tuple[float, ...] = ()) -> dict[str, Any]:
+               pipeline_dts: tuple[float, ...] = (),
+               integrators: tuple[str, ...] = INTEGRATORS,
+               check_ref: bool = True) -> dict[str, Any]:
     """One pile of level 3: the references and every (integrator, dt) tilt of it.
 
     pipeline_dts: also prepare the pile at each of these steps ('euler') and tilt it at the same
@@ -313,9 +322,9 @@ def theta_task(shape: str, method: str, seed: int, dts: tuple[float, ...], dthet
     """
     pk = theta_packing(shape, method, seed, n_elements)
     th_ref, _, _ = theta_s(pk, "verlet", dt_ref, dtheta, max_angle)
-    th_ref_e, _, _ = theta_s(pk, "euler", dt_ref, dtheta, max_angle)
+    th_ref_e = theta_s(pk, "euler", dt_ref, dtheta, max_angle)[0] if check_ref else math.nan
     runs = {}
-    for integrator in INTEGRATORS:
+    for integrator in integrators:
         for dt in dts:
             th, cpu, _ = theta_s(pk, integrator, dt, dtheta, max_angle)
             runs[f"{integrator}_{dt:g}"] = (th, cpu)
@@ -343,7 +352,9 @@ def _over(error: float, scatter: float) -> float | None:
 def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float,
                 piles: tuple[tuple[str, str], ...], n_elements: int, max_angle: float,
                 log: Callable[[str], None], workers: int = 1,
-                pipeline_dts: tuple[float, ...] = ()) -> dict[str, Any]:
+                pipeline_dts: tuple[float, ...] = (),
+                integrators: tuple[str, ...] = INTEGRATORS,
+                check_ref: bool = True) -> dict[str, Any]:
     """Level 3: Theta_s(dt) - Theta_s(ref) per seed, beside the seed scatter, per pile.
 
     ``workers`` > 1 runs the (pile, seed) tasks in that many processes (CPU times stay per
@@ -352,8 +363,8 @@ def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float
     out: dict[str, Any] = {"dt_ref": dt_ref, "dtheta": dtheta, "seeds": seeds,
                            "n_elements": n_elements, "box": list(THETA_BOX), "piles": {},
                            "workers": workers}
-    tasks = [(shape, method, seed, dts, dtheta, dt_ref, n_elements, max_angle, pipeline_dts)
-             for shape, method in piles for seed in range(seeds)]
+    tasks = [(shape, method, seed, dts, dtheta, dt_ref, n_elements, max_angle, pipeline_dts,
+              integrators, check_ref) for shape, method in piles for seed in range(seeds)]
     done: list[dict[str, Any]] = []
 
     def note(r: dict[str, Any]) -> None:
@@ -558,7 +569,11 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
         res["theta_s_seed_scatter"] = {p: d["seed_scatter"] for p, d in
                                        res["theta"]["piles"].items()}
         res["choice"] = choose_default(res)
-    if set(levels) == {1, 2, 3}:
+    if 4 in levels:
+        res["theta_fine"] = level_theta(
+            FINE_DTS, seeds or 4, FINE_DTHETA, DT_REF_THETA, FINE_PILES, THETA_ELEMENTS, 70.0,
+            log, workers, (), ("euler",), False)
+    if {1, 2, 3} <= set(levels):
         res["fronts"] = fronts(res)
         if plot:
             plot_work_precision(res, plot)
@@ -632,6 +647,19 @@ def format_report(res: dict[str, Any]) -> str:
         lines += ["", "theta_s_error_over_scatter (euler 0.01): "
                   f"{res['theta_s_error_over_scatter']}",
                   f"cheapest meeting the target: {res['choice']['cheapest_meeting_target']}"]
+    if "theta_fine" in res:
+        th = res["theta_fine"]
+        for pile, d in th["piles"].items():
+            lines += ["", f"Level 4, Theta_s {pile}, increment {th['dtheta']:g} deg: ref "
+                      f"(verlet dt = {th['dt_ref']:g}) {d['theta_s_ref']}, scatter "
+                      f"{d['seed_scatter']:.3g} deg", "",
+                      "| integrator | dt | Theta_s per seed | RMS error | error/scatter | CPU s |",
+                      "|---|---|---|---|---|---|"]
+            for r in d["runs"].values():
+                eos = r["error_over_scatter"]
+                lines.append(f"| {r['integrator']} | {r['dt']:g} | {r['theta_s']} | "
+                             f"{r['rms_error']:.3g} | {'-' if eos is None else f'{eos:.3g}'} | "
+                             f"{r['cpu_s_median']:.2f} |")
     if "fronts" in res:
         lines += ["", "fronts: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in
                                              res["fronts"].items())]
@@ -662,8 +690,9 @@ def add_accuracy_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny workloads (seconds)")
     p.add_argument("--reps", type=int, default=None, help="timing repeats (median; default 3)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per pile (default 6)")
-    p.add_argument("--level", type=int, action="append", choices=(1, 2, 3), default=None,
-                   help="run only this level (repeatable; default all)")
+    p.add_argument("--level", type=int, action="append", choices=(1, 2, 3, 4), default=None,
+                   help="run only this level (repeatable; default 1, 2, 3; level 4 is the "
+                   "finer-increment Theta_s check of the dropped piles)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for the Theta_s tilts (level 3; default 1)")
     p.add_argument("--plot", default=None, help="work-precision PNG (e.g. "
