@@ -106,8 +106,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    import signal
+
     from .execute import run_study
+
+    # SIGTERM (and SIGINT where a non-interactive shell ignored it) stop the run like Ctrl-C:
+    # finished cases stay in the store and the archive of what is done is written
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, _interrupt)
 
     study = _study(args.study, args.overrides)
     archive = Path(args.output) if args.output else _default_archive(study)
