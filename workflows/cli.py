@@ -106,6 +106,30 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _summary_plot(archive: Path | None) -> Path | None:
+    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive.
+
+    Drawn when at most two axes besides the seed remain (x: aspect if varied, else the first
+    axis; the other one as line colour); None otherwise.
+    """
+    if archive is None:
+        return None
+    from . import plots
+    from .archive import open_archive
+
+    ds = open_archive(archive)
+    var = next((v for v in ("theta_s", "p_d", "slope_deg") if v in ds.data_vars), None)
+    if var is None or int(ds[var].notnull().sum()) == 0:
+        return None
+    axes = [str(d) for d in ds[var].dims if d != "seed"]
+    if not 1 <= len(axes) <= 2:
+        return None
+    x = "aspect" if "aspect" in axes else axes[0]
+    hue = next((a for a in axes if a != x), None)
+    ax = plots.against_axis(ds, x, var, hue=hue)
+    return plots.save(ax, Path(archive).with_suffix(".png"))
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
@@ -129,6 +153,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         command=" ".join(["repose", *sys.argv[1:]]), archive_only=args.archive_only,
     )
     print(f"archive: {summary.archive}")
+    plot = _summary_plot(summary.archive)
+    if plot is not None:
+        print(f"plot: {plot}")
     print(f"{summary.n_cases} cases: {summary.n_reused} reused, {summary.n_run} run now "
           f"({summary.n_ok} ok, {summary.n_failed} failed, {summary.n_unstable} unstable); "
           f"{summary.n_stages_prepared} packings prepared, {summary.n_stages_reused} reused; "

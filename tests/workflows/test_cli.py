@@ -109,3 +109,24 @@ def test_package_import_is_light():
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=cli_env(),
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_summary_plot_of_a_tilt_archive(tmp_path):
+    """`repose run` draws Θs against the grid next to the archive (the README's main job)."""
+    import numpy as np
+    import xarray as xr
+
+    from workflows.cli import _summary_plot
+
+    ds = xr.Dataset(
+        {"theta_s": (("aspect", "preparation", "seed"), np.arange(12.0).reshape(3, 2, 2),
+                     {"units": "degree"})},
+        coords={"aspect": [1, 2, 3], "preparation": ["lattice", "drop"], "seed": [0, 1]},
+    )
+    path = tmp_path / "study.nc"
+    ds.to_netcdf(path)
+    out = _summary_plot(path)
+    assert out == path.with_suffix(".png") and out.stat().st_size > 1000
+    three = ds.expand_dims(k_g=[10.0, 20.0])
+    three.to_netcdf(tmp_path / "three.nc")
+    assert _summary_plot(tmp_path / "three.nc") is None  # three axes: no single picture
