@@ -20,8 +20,11 @@ monomer packing is the stiffest case.
 For 'verlet' the linear analysis is not enough: its predicted velocity (v + dt a, with the
 acceleration of the previous step) feeds contacts that open and close, and a gravity-loaded
 patch pressed to overlap 0.02 blows up (energy growth) from 0.6 of the linear limit while it
-settles at 0.5 (tests/engine/test_stability.py; Euler settles at 0.95 of its limit). The
-Verlet limit is therefore the linear one times VERLET_SAFETY = 0.5, a measured factor.
+settles at 0.5 (tests/engine/test_stability.py; Euler settles at 0.95 of its limit). Settled
+piles measured in benchmarks/stability.md (at a factor of 0.5) also showed a band of bounded
+"chatter" — no blow-up, but no rest either — from 0.46 (k_g = 50) and 0.48 (k_g = 20) of the
+linear limit. The Verlet limit is therefore the linear one times VERLET_SAFETY = 0.45, a
+measured factor below every observed failure.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 from .errors import StepTooLarge
 from .params import INTEGRATORS, ContactParams, RunParams
 
-VERLET_SAFETY = 0.5
+VERLET_SAFETY = 0.45
 
 
 @dataclass(frozen=True)

@@ -162,22 +162,14 @@ def test_below_the_euler_limit_a_loaded_patch_comes_to_rest():
     ("k_g", "spacing", "fraction"),
     [
         (20.0, 0.78, 0.9),
-        pytest.param(
-            50.0, 0.795, 0.95,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="engine bug: VERLET_SAFETY = 0.5 was measured at k_g = 20 only; at "
-                "k_g = 50 a loaded patch at 0.95 of critical_dt('verlet') (0.475 of the linear "
-                "limit) chatters forever (max speed ~1e-4 for 80000 steps; euler at the same dt "
-                "settles in < 10000), and the energy check does not flag it",
-            ),
-        ),
+        (50.0, 0.795, 0.95),
     ],
 )
 def test_below_the_verlet_limit_a_loaded_patch_comes_to_rest(k_g, spacing, fraction):
-    """As above for 'verlet' at a fraction of its refused limit (0.5 of the linear one: the
-    linear lattice analysis alone allowed steps at which this patch blew up,
-    stability.VERLET_SAFETY). Semi-implicit Euler at the same step settles in both cases."""
+    """As above for 'verlet' at a fraction of its refused limit (0.45 of the linear one: the
+    linear lattice analysis alone allowed steps at which this patch blew up or chattered,
+    stability.VERLET_SAFETY; at 0.5 the k_g = 50 case chattered forever). Semi-implicit Euler
+    at the same step settles in both cases."""
     contact = ContactParams(k_g=k_g)
     dt = fraction * critical_dt(contact, "verlet")
     for integrator in ("euler", "verlet"):
