@@ -3,7 +3,7 @@
 For every skip: the CPU time with the skip and without it, measured side by side (runs
 interleaved, medians over ``reps``), the speed-up, and a check that the result is unchanged.
 
-- ``rebuild``: the neighbour list is rebuilt only when an element moved skin/2 (skin 0.16) vs
+- ``rebuild``: the neighbour list is rebuilt only when an element moved skin/2 (default skin) vs
   a skin of 1e-9, which rebuilds after every step in which anything moved; rebuilds per 1000
   steps counted, on a settled pile (150 monomers) and a collapsing one (100 monomers); the
   result: the largest position difference after the run (summation order only).
@@ -50,6 +50,11 @@ TINY_SKIN = 1e-9  # [length]
 FIXED_SETTLE = 2000.0  # [time]: fixed-length relaxation, above every settle time measured here
 
 
+def _same(a: float, b: float) -> bool:
+    """Equal, or both NaN (no avalanche below max_angle in both)."""
+    return bool(a == b or (a != a and b != b))
+
+
 def _state_run(state0: Any, steps: int, run_kw: dict[str, Any]) -> tuple[float, Any, Any]:
     """(CPU seconds, final state, counters) of ``steps`` steps of a copy of state0."""
     from engine import ContactParams, RunParams, Simulation
@@ -76,7 +81,9 @@ def _collapse_start() -> Any:
 
 
 def skip_rebuild(steps: int, reps: int) -> dict[str, Any]:
-    """Neighbour list rebuilt when needed (skin 0.16) vs (almost) every step (skin 1e-9)."""
+    """Neighbour list rebuilt when needed (default skin) vs (almost) every step (skin 1e-9)."""
+    from engine import RunParams
+
     scenes = {"settled_150_monomers": scene_packing(1, "lattice", 150, (10.0, 16.0)).state,
               "collapse_100_monomers": _collapse_start()}
     out: dict[str, Any] = {}
@@ -97,7 +104,7 @@ def skip_rebuild(steps: int, reps: int) -> dict[str, Any]:
             "rebuilds_per_1000_no_skip": 1000.0 * off[0][2].rebuilds / steps,
             "max_position_difference": d,
             "bit_identical": bool(np.array_equal(on[0][1].pos, off[0][1].pos)),
-            "skin_skip": 0.16, "skin_no_skip": TINY_SKIN}
+            "skin_skip": RunParams().skin, "skin_no_skip": TINY_SKIN}
     return out
 
 
@@ -315,7 +322,7 @@ def skip_packing_reuse(n: int, reps: int, preparation: str = "lattice") -> dict[
             same_pack &= shared.keys() == fresh.keys() and all(
                 np.array_equal(np.asarray(shared[k]), np.asarray(fresh[k])) for k in shared
                 if not k.endswith("wall_time"))
-            same_theta &= rec.values.get("theta_s") == theta_on[c.case_id]
+            same_theta &= _same(rec.values.get("theta_s", math.nan), theta_on[c.case_id])
         on_tot.append(on)
         off_tot.append(off)
         n_stages = len(stages)
@@ -353,7 +360,8 @@ def skip_structure(n: int, reps: int) -> dict[str, Any]:
     return {"cpu_s_skip": median(t_on), "cpu_s_no_skip": median(t_off),
             "speedup": median(t_off) / median(t_on),
             "structure_cpu_s": median(t_off) - median(t_on),
-            "theta_s_identical": r_off.values.get("theta_s") == r_on.values.get("theta_s"),
+            "theta_s_identical": _same(r_off.values.get("theta_s", math.nan),
+                                       r_on.values.get("theta_s", math.nan)),
             "p_d": r_on.values.get("p_d")}
 
 
@@ -387,8 +395,9 @@ def format_report(res: dict[str, Any]) -> str:
     rows = ["| skip | scene | CPU s with skip | CPU s without | speed-up | result unchanged |",
             "|---|---|---|---|---|---|"]
     for name, d in res["rebuild"].items():
-        rows.append(f"| rebuild when needed (rebuilds/1000 steps {d['rebuilds_per_1000_skip']:.2f}"
-                    f" vs {d['rebuilds_per_1000_no_skip']:.0f}) | {name}, {d['steps']} steps | "
+        rows.append(f"| rebuild when needed, skin {d['skin_skip']:g} vs {d['skin_no_skip']:g} "
+                    f"(rebuilds/1000 steps {d['rebuilds_per_1000_skip']:.2f} vs "
+                    f"{d['rebuilds_per_1000_no_skip']:.0f}) | {name}, {d['steps']} steps | "
                     f"{d['cpu_s_skip']:.3f} | {d['cpu_s_no_skip']:.3f} | {d['speedup']:.2f} | "
                     f"max dpos {d['max_position_difference']:.1e} |")
     r = res["rotation"]
