@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .params import ContactParams, RunParams
+from .params import field_meta as _meta
 from .preparation import Packing, PrepareSettings, surface_profile
 from .scene import RIGHT, floor_level
 from .simulation import Simulation
@@ -64,9 +65,6 @@ class CollapseSettings:
                 f"CollapseSettings.windows = {self.windows!r}; allowed: times in [0, duration)"
             )
 
-
-def _meta(units: str, long_name: str) -> dict[str, str]:
-    return {"units": units, "long_name": long_name}
 
 
 @dataclass(frozen=True, eq=False)

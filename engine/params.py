@@ -35,6 +35,11 @@ class KernelParams(NamedTuple):
     overlap_max: float  # absolute overlap that counts as a blow-up [length]
 
 
+def field_meta(units: str, long_name: str) -> dict[str, str]:
+    """Metadata of a result field: CF ``units`` and ``long_name`` (archives copy them)."""
+    return {"units": units, "long_name": long_name}
+
+
 def _check(
     name: str, value: float, low: float, high: float = math.inf, *, open_low: bool = False
 ) -> None:

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .params import ContactParams, RunParams
+from .params import ContactParams, RunParams, field_meta
 from .scene import Box, floor_level, wall_elements, wall_planes
 from .shapes import Shape
 from .simulation import Simulation
@@ -115,31 +115,28 @@ class PrepareSettings:
             )
 
 
-def _info_field(units: str, long_name: str) -> dict[str, str]:
-    return {"units": units, "long_name": long_name}
-
 
 @dataclass(frozen=True)
 class PrepareInfo:
     """What a preparation did (archived per case)."""
 
-    n_grains: int = field(metadata=_info_field("1", "number of grains"))
-    n_elements: int = field(metadata=_info_field("1", "number of mobile elements"))
-    settled: int = field(metadata=_info_field("1", "1 if the pile reached rest"))
-    prep_time: float = field(metadata=_info_field("time", "simulated preparation time"))
+    n_grains: int = field(metadata=field_meta("1", "number of grains"))
+    n_elements: int = field(metadata=field_meta("1", "number of mobile elements"))
+    settled: int = field(metadata=field_meta("1", "1 if the pile reached rest"))
+    prep_time: float = field(metadata=field_meta("time", "simulated preparation time"))
     settle_time: float = field(
-        metadata=_info_field("time", "simulated time from the last grain placed to rest")
+        metadata=field_meta("time", "simulated time from the last grain placed to rest")
     )
-    prep_steps: int = field(metadata=_info_field("1", "preparation steps"))
-    prep_element_steps: float = field(metadata=_info_field("1", "preparation element-steps"))
-    prep_wall_time: float = field(metadata=_info_field("s", "preparation wall-clock time"))
-    top_height: float = field(metadata=_info_field("length", "mean height of the top surface"))
+    prep_steps: int = field(metadata=field_meta("1", "preparation steps"))
+    prep_element_steps: float = field(metadata=field_meta("1", "preparation element-steps"))
+    prep_wall_time: float = field(metadata=field_meta("s", "preparation wall-clock time"))
+    top_height: float = field(metadata=field_meta("length", "mean height of the top surface"))
     top_roughness: float = field(
-        metadata=_info_field("length", "standard deviation of the top surface height")
+        metadata=field_meta("length", "standard deviation of the top surface height")
     )
-    max_speed: float = field(metadata=_info_field("length/time", "fastest element at the end"))
+    max_speed: float = field(metadata=field_meta("length/time", "fastest element at the end"))
     ke_per_element: float = field(
-        metadata=_info_field("mass length^2/time^2", "kinetic energy per element at the end")
+        metadata=field_meta("mass length^2/time^2", "kinetic energy per element at the end")
     )
 
 

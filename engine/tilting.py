@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .params import ContactParams, RunParams
+from .params import field_meta as _meta
 from .preparation import Packing, PrepareSettings
 from .simulation import Simulation
 
@@ -114,9 +115,6 @@ class TiltSettings:
         if not 0 < self.max_angle <= 90:
             raise ValueError(f"TiltSettings.max_angle = {self.max_angle!r}; allowed: (0, 90]")
 
-
-def _meta(units: str, long_name: str) -> dict[str, str]:
-    return {"units": units, "long_name": long_name}
 
 
 @dataclass(frozen=True, eq=False)
