@@ -26,8 +26,10 @@ def test_json_keys_and_no_nonfinite_archived(quick):
         lim = quick["limits"][integ]
         assert lim["measured_limit"] > 0 and lim["computed_limit"] > 0
     assert "linear_limit" in quick["limits"]["verlet"]
-    assert quick["limits"]["verlet"]["linear_limit"] == pytest.approx(
-        2.0 * quick["limits"]["verlet"]["computed_limit"])
+    from engine.stability import VERLET_SAFETY
+
+    assert quick["limits"]["verlet"]["computed_limit"] == pytest.approx(
+        VERLET_SAFETY * quick["limits"]["verlet"]["linear_limit"])
 
 
 def test_every_case_has_a_stated_outcome(quick):
