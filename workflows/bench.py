@@ -64,6 +64,7 @@ SCENES: dict[str, tuple[str, str, int, float, int]] = {
     "mono_100000_hex": ("mono", "hex", 100_000, 400.0, 500),
 }
 QUICK_SCENES = ("mono_700_settled", "dimer_700_settled")
+PARALLEL_MIN_N = 10_000  # scenes this large also time the prange path (1 and 2 threads)
 # engine paths: RunParams keywords and Numba thread count
 MODES: dict[str, tuple[dict[str, bool], int]] = {
     "half": ({"newton3": True}, 1),
@@ -296,12 +297,15 @@ def time_engine(state0, steps: int, run_kw: dict, threads: int = 1) -> dict:
     used = _set_threads(threads)
     sim = Simulation(state0.copy(), ContactParams(), RunParams(dt=DT, **run_kw))
     r0 = sim.counters.rebuilds
+    c0 = time.process_time()
     t0 = time.perf_counter()
     sim.run(steps)
     sec = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     _set_threads(1)
     n = state0.n_mobile
     return {"seconds": sec, "element_steps_per_s": n * steps / sec, "threads": used,
+            "cpu_seconds": cpu, "cpu_element_steps_per_s": n * steps * used / cpu,
             "rebuilds_per_1000": 1000.0 * (sim.counters.rebuilds - r0) / steps}
 
 
@@ -358,7 +362,10 @@ def time_lammps(lmp: str, inp: Path, data: Path, shape: str, steps: int, n_mobil
         raise RuntimeError(f"LAMMPS failed ({proc.returncode}): {(proc.stderr or txt)[-500:]}")
     loop = float(m[-1][0])
     nb = re.findall(r"Neighbor list builds = (\d+)", txt)
+    cpu = re.findall(r"([0-9.]+)% CPU use with", txt)
+    cpu_frac = float(cpu[-1]) / 100.0 if cpu else 1.0
     return {"seconds": loop, "wall_s": wall, "element_steps_per_s": n_mobile * steps / loop,
+            "cpu_use": cpu_frac, "cpu_element_steps_per_s": n_mobile * steps / (loop * cpu_frac),
             "neighbor_builds": int(nb[-1]) if nb else None}
 
 
@@ -408,17 +415,19 @@ def compile_times() -> dict:
     return out
 
 
-def skin_scan(states: dict, skins=(0.04, 0.08, 0.12, 0.16, 0.24, 0.32), reps: int = 3) -> dict:
-    """Throughput and rebuilds per 1000 steps against the skin, default path."""
+def skin_scan(states: dict, skins=(0.02, 0.04, 0.06, 0.08, 0.12, 0.16), reps: int = 3) -> dict:
+    """Throughput and rebuilds per 1000 steps against the skin, default path (interleaved)."""
     res: dict[str, dict[str, dict]] = {}
     for key, (state0, steps) in states.items():
-        res[key] = {}
-        for skin in skins:
-            runs = [time_engine(state0, steps, {"skin": skin}) for _ in range(reps)]
-            res[key][f"{skin:g}"] = {
-                "element_steps_per_s": float(np.median([r["element_steps_per_s"] for r in runs])),
-                "rebuilds_per_1000": runs[0]["rebuilds_per_1000"],
-            }
+        runs: dict[float, list[dict]] = {skin: [] for skin in skins}
+        for _ in range(reps):
+            for skin in skins:
+                runs[skin].append(time_engine(state0, steps, {"skin": skin}))
+        res[key] = {f"{skin:g}": {
+            "element_steps_per_s": float(np.median([r["element_steps_per_s"] for r in rr])),
+            "cpu_element_steps_per_s": float(np.median(
+                [r["cpu_element_steps_per_s"] for r in rr])),
+            "rebuilds_per_1000": rr[0]["rebuilds_per_1000"]} for skin, rr in runs.items()}
     return res
 
 
@@ -460,9 +469,11 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
         "machine": {"python": platform.python_version(), "numba": numba.__version__,
                     "numpy": np.__version__, "cpu_count": os.cpu_count(),
                     "processor": platform.processor() or platform.machine()},
-        "definition": "mobile elements x steps / seconds of the timed run loop (median of reps)",
+        "definition": "mobile elements x steps / seconds of the timed run loop (median of reps); "
+        "cpu_*: the same over process CPU time (LAMMPS: Loop time x its '% CPU use'), less "
+        "sensitive to other processes on a shared machine",
         "dt": DT, "reps": reps, "scenes": {}, "element_steps_per_s": {},
-        "ns_per_element_step": {}, "modes": {},
+        "ns_per_element_step": {}, "cpu_element_steps_per_s": {}, "modes": {},
     }
     lmp = inp = None
     if lammps:
@@ -474,14 +485,20 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
                                  mode="serial, OMP_NUM_THREADS=1, pair gran/hooke")
             res["lammps_element_steps_per_s"] = {}
             res["ratio_vs_lammps"] = {}
+            res["lammps_cpu_element_steps_per_s"] = {}
+            res["ratio_vs_lammps_cpu"] = {}
             res["lammps_runs"] = {}
     else:
         res["lammps"] = {"message": "LAMMPS skipped (not asked for)"}
-    mode_names = ["half", "full"] + (["parallel_1", "parallel_2"] if threads else [])
+    serial_names = ["half", "full"]
     work = Path(tempfile.mkdtemp(prefix="repose-bench-"))
     try:
         for key in keys:
-            shape, _, _, _, steps = SCENES[key]
+            shape, _, n_el, _, steps = SCENES[key]
+            # the prange path is for one big scene: at N = 700 a step is ~10 us, less than the
+            # cost of waking a thread team three times per step
+            mode_names = serial_names + (["parallel_1", "parallel_2"]
+                                         if threads and n_el >= PARALLEL_MIN_N else [])
             path, info = prepare_scene(key, Path(lammps_data) if lammps_data else None, log)
             state0 = load_scene(path, shape)
             res["scenes"][key] = {"n_mobile": state0.n_mobile,
@@ -508,10 +525,12 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
                 rates = [x["element_steps_per_s"] for x in runs[m]]
                 modes[m] = {"element_steps_per_s": float(np.median(rates)),
                             "min": float(np.min(rates)), "max": float(np.max(rates)),
+                            "cpu_element_steps_per_s": float(np.median(
+                                [x["cpu_element_steps_per_s"] for x in runs[m]])),
                             "threads": runs[m][0]["threads"],
                             "rebuilds_per_1000": float(np.median(
                                 [x["rebuilds_per_1000"] for x in runs[m]]))}
-            if threads:
+            if "parallel_2" in modes:
                 p1 = modes["parallel_1"]["element_steps_per_s"]
                 p2 = modes["parallel_2"]["element_steps_per_s"]
                 best = max(modes["half"]["element_steps_per_s"], p1)
@@ -521,19 +540,24 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
             rate = modes["half"]["element_steps_per_s"]
             res["element_steps_per_s"][key] = rate
             res["ns_per_element_step"][key] = 1e9 / rate
+            res["cpu_element_steps_per_s"][key] = modes["half"]["cpu_element_steps_per_s"]
             if lmp:
                 lr = [x["element_steps_per_s"] for x in lruns]
                 res["lammps_element_steps_per_s"][key] = float(np.median(lr))
                 res["ratio_vs_lammps"][key] = rate / float(np.median(lr))
                 paired = [a["element_steps_per_s"] / b for a, b in zip(runs["half"], lr,
                                                                        strict=True)]
+                lcpu = float(np.median([x["cpu_element_steps_per_s"] for x in lruns]))
+                res["lammps_cpu_element_steps_per_s"][key] = lcpu
+                res["ratio_vs_lammps_cpu"][key] = modes["half"]["cpu_element_steps_per_s"] / lcpu
                 res["lammps_runs"][key] = {"element_steps_per_s": lr,
+                                           "cpu_use": [x["cpu_use"] for x in lruns],
                                            "neighbor_builds": lruns[0]["neighbor_builds"],
                                            "paired_ratio_median": float(np.median(paired))}
         # rounding differences between the paths, on a scene with many moving contacts: the
         # 700-monomer hex pile compacting under gravity
         hexpile = pile_to_state(pile_geometry("mono", "hex", 700, 20.0))
-        res["path_differences_mono_700_hex"] = path_differences(hexpile, 5000)
+        res["path_differences_mono_700_hex"] = path_differences(hexpile, 3000)
         if skins:
             scan_states = {k: (load_scene(prepare_scene(k, None, log)[0], SCENES[k][0]),
                                SCENES[k][4]) for k in QUICK_SCENES}
@@ -553,12 +577,13 @@ def format_report(res: dict) -> str:
     lines = [f"# {res['command']}  (git {res['git_commit']}, numba {res['machine']['numba']})",
              res["lammps"]["message"], "",
              f"{'scene':20s} {'N':>7s} {'M el-steps/s':>13s} {'ns/el-step':>10s} "
-             f"{'LAMMPS M/s':>10s} {'ratio':>6s} {'full M/s':>9s} {'par1':>7s} {'par2':>7s} "
-             f"{'reb/1k':>6s}"]
+             f"{'LAMMPS M/s':>10s} {'ratio':>6s} {'cpu ratio':>9s} {'full M/s':>9s} {'par1':>7s} "
+             f"{'par2':>7s} {'reb/1k':>6s}"]
     for key, rate in res["element_steps_per_s"].items():
         m = res["modes"][key]
         lam = res.get("lammps_element_steps_per_s", {}).get(key)
         ratio = res.get("ratio_vs_lammps", {}).get(key)
+        cratio = res.get("ratio_vs_lammps_cpu", {}).get(key)
         p1 = m.get("parallel_1", {}).get("element_steps_per_s")
         p2 = m.get("parallel_2", {}).get("element_steps_per_s")
 
@@ -568,6 +593,7 @@ def format_report(res: dict) -> str:
         lines.append(
             f"{key:20s} {res['scenes'][key]['n_mobile']:7d} {rate / 1e6:13.1f} "
             f"{1e9 / rate:10.1f} {f(lam, w=10)} {ratio if ratio else 0:6.2f} "
+            f"{cratio if cratio else 0:9.2f} "
             f"{f(m['full']['element_steps_per_s'], w=9)} {f(p1)} {f(p2)} "
             f"{m['half']['rebuilds_per_1000']:6.2f}")
     pd = res.get("path_differences_mono_700_hex")
@@ -582,10 +608,11 @@ def format_report(res: dict) -> str:
                   f"{c['warm']['warm_up_s']:.2f} s (engine.warm_up; import "
                   f"{c['cold']['import_s']:.1f} / {c['warm']['import_s']:.1f} s)"]
     if "skin_scan" in res:
-        lines += ["", "skin scan (M el-steps/s, rebuilds per 1000 steps):"]
+        lines += ["", "skin scan (M el-steps/s wall / cpu, rebuilds per 1000 steps):"]
         for key, d in res["skin_scan"].items():
             lines.append(f"  {key:20s} " + "  ".join(
-                f"{s}: {v['element_steps_per_s'] / 1e6:.1f}/{v['rebuilds_per_1000']:.2f}"
+                f"{s}: {v['element_steps_per_s'] / 1e6:.0f}/"
+                f"{v['cpu_element_steps_per_s'] / 1e6:.0f}/{v['rebuilds_per_1000']:.2f}"
                 for s, v in d.items()))
     return "\n".join(lines)
 
