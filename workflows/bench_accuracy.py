@@ -8,7 +8,8 @@ on three levels:
    contact time against ``engine.pair_contact``; the contact start is swept over ``phases``
    positions within one step (where the first touching instant falls between two steps), and
    the phase-averaged value is compared (the worst phase is reported too). Contact time is
-   read off the free flights before and after (exact for both schemes).
+   read off the free flights before and after (exact for both schemes). A two-element run
+   costs Python overhead, not steps, so this level's cost axis is 1/dt (steps per time unit).
 2. Trajectories against a small-step run (dt_ref = DT_REF_TRAJ, verlet) from the same start
    (its own error estimated by the difference from the 2 dt_ref run):
    'settle': a lattice placement (seed 0, 100 elements in an 8 x 14 box, monomers and dimers)
@@ -34,6 +35,10 @@ on three levels:
 
 Level 4 (``--level 4``, not part of the default run) repeats level 3 on the dropped piles with
 a finer increment FINE_DTHETA, 'euler' only at FINE_DTS, to resolve errors below DTHETA.
+
+Level 5 (``--level 5``): dropped piles prepared *and* tilted at dt = 0.04 and 0.01 ('euler',
+12 seeds each): another step gives another random pile, so the whole case is compared as a
+distribution (means of Theta_s, P_d and the top height, difference in standard errors).
 
 The default step's figure ``theta_s_error_over_scatter[pile]`` is the RMS over seeds of
 Theta_s(0.01, euler) - Theta_s(ref) divided by the seed scatter of that pile. The front of each
@@ -145,6 +150,9 @@ def level_collision(dts: tuple[float, ...], phases: int, reps: int) -> dict[str,
                 "t_c_error": abs(float(tc.mean()) - ref.t_c) / ref.t_c,
                 "t_c_error_worst_phase": float(np.max(np.abs(tc - ref.t_c))) / ref.t_c,
                 "cpu_s_per_collision": median(times) / phases,
+                # a two-element run costs Python overhead, not steps: its front and plot use the
+                # steps per time unit, what the step costs at scale (levels 2 and 3 time it)
+                "steps_per_time": 1.0 / dt,
             }
     out["order"] = {}
     for integrator in INTEGRATORS:
@@ -278,15 +286,20 @@ def level_trajectory(dts: tuple[float, ...], reps: int, t_settle: float, t_colla
     return out
 
 
-def stale_acceleration(packing: Any, t_end: float, v_ref: np.ndarray, scale: float) -> dict:
+def stale_acceleration(packing: Any, t_end: float, v_ref: np.ndarray, scale: float,
+                       t_early: float = T_EARLY) -> dict:
     """engine.collapse as called by a study ('verlet' keeps the acceleration stored at rest for
     its first half-kick after the wall moved) against the primed run, at dt = 0.01."""
-    _, v_stale, _ = collapse_vx(packing, "verlet", 0.01, t_end, prime=False)
+    t, v_stale, _ = collapse_vx(packing, "verlet", 0.01, t_end, prime=False)
     _, v_primed, _ = collapse_vx(packing, "verlet", 0.01, t_end, prime=True)
+    e = t <= t_early
+    early = _rms(v_ref[e])
     return {"dt": 0.01,
             "relative_vx_error_unprimed": _rms(v_stale - v_ref) / scale,
             "relative_vx_error_primed": _rms(v_primed - v_ref) / scale,
-            "relative_vx_difference": _rms(v_stale - v_primed) / scale}
+            "relative_vx_difference": _rms(v_stale - v_primed) / scale,
+            "early_relative_vx_error_unprimed": _rms((v_stale - v_ref)[e]) / early,
+            "early_relative_vx_error_primed": _rms((v_primed - v_ref)[e]) / early}
 
 
 # ----------------------------------------------------------------------------- level 3
@@ -426,6 +439,61 @@ def level_theta(dts: tuple[float, ...], seeds: int, dtheta: float, dt_ref: float
     return out
 
 
+def drop_task(shape: str, dt: float, seed: int, dtheta: float, n_elements: int) -> dict[str, Any]:
+    """One dropped pile prepared and tilted at (euler, dt): Theta_s, P_d, top height, costs."""
+    from .cases import structure_variables
+
+    with cpu_timer() as t:
+        pk = theta_packing(shape, "drop", seed, n_elements, dt, "euler")
+    th, cpu, _ = theta_s(pk, "euler", dt, dtheta, 70.0)
+    values, _ = structure_variables(pk, RADIUS)
+    return {"shape": shape, "dt": dt, "seed": seed, "theta_s": th, "p_d": values.get("p_d"),
+            "top_height": float(pk.info.top_height), "cpu_s": t["cpu"] + cpu}
+
+
+def level_drop_statistics(dts: tuple[float, ...], seeds: int, shapes: tuple[str, ...],
+                          dtheta: float, n_elements: int, workers: int,
+                          log: Callable[[str], None]) -> dict[str, Any]:
+    """Level 5: dropped piles prepared *and* tilted at each step are other random piles, so
+    the whole case is compared as a distribution: mean and spread over seeds of Theta_s, P_d and
+    the top height at each (euler) step, and the difference of the means in units of its
+    standard error."""
+    tasks = [(shape, dt, 1000 + seed, dtheta, n_elements) for shape in shapes for dt in dts
+             for seed in range(seeds)]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers) as pool:
+            done = list(pool.map(drop_task, *zip(*tasks, strict=True)))
+    else:
+        done = [drop_task(*t) for t in tasks]
+    out: dict[str, Any] = {"dts": list(dts), "seeds": seeds, "dtheta": dtheta,
+                           "n_elements": n_elements, "seed_offset": 1000, "shapes": {}}
+    for shape in shapes:
+        per: dict[str, Any] = {}
+        for dt in dts:
+            rows = [r for r in done if r["shape"] == shape and r["dt"] == dt]
+            d: dict[str, Any] = {"cpu_s_median": median([r["cpu_s"] for r in rows])}
+            for q in ("theta_s", "p_d", "top_height"):
+                v = np.array([r[q] for r in rows], dtype=float)
+                v = v[np.isfinite(v)]
+                d[q] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)), "n": int(v.size),
+                        "values": v.tolist()}
+            per[f"euler_{dt:g}"] = d
+        ref = per[f"euler_{min(dts):g}"]
+        for d in per.values():
+            for q in ("theta_s", "p_d", "top_height"):
+                a, b = d[q], ref[q]
+                se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
+                a["difference_from_smallest_dt"] = a["mean"] - b["mean"]
+                a["difference_over_se"] = (a["mean"] - b["mean"]) / se if se > 0 else 0.0
+        out["shapes"][shape] = per
+        log(f"accuracy level 5 {shape}: " + ", ".join(
+            f"{k}: theta {d['theta_s']['mean']:.2f}+-{d['theta_s']['std']:.2f}, p_d "
+            f"{d['p_d']['mean']:.3f}" for k, d in per.items()))
+    return out
+
+
 # ----------------------------------------------------------------------------- summary
 def fronts(res: dict[str, Any]) -> dict[str, list[str]]:
     """Per level and measure, the (integrator, dt) labels on the CPU-time / error front."""
@@ -433,7 +501,7 @@ def fronts(res: dict[str, Any]) -> dict[str, list[str]]:
     c = res["collision"]["runs"]
     for key in ("restitution_error", "t_c_error"):
         out[f"collision_{key}"] = pareto_front(
-            [(r["cpu_s_per_collision"], r[key], k) for k, r in c.items()])
+            [(r["steps_per_time"], r[key], k) for k, r in c.items()])
     for part in ("settle", "collapse"):
         for shape, d in res["trajectory"][part].items():
             out[f"{part}_{shape}"] = pareto_front(
@@ -489,9 +557,9 @@ def plot_work_precision(res: dict[str, Any], path: str | Path) -> None:
                             textcoords="offset points")
 
     c = res["collision"]["runs"]
-    series(axes[0], c, "cpu_s_per_collision", "restitution_error", "restitution")
-    series(axes[0], c, "cpu_s_per_collision", "t_c_error", "contact time", "^", "--")
-    axes[0].set(title="1. pair collision vs analytic", xlabel="CPU time per collision [s]",
+    series(axes[0], c, "steps_per_time", "restitution_error", "restitution")
+    series(axes[0], c, "steps_per_time", "t_c_error", "contact time", "^", "--")
+    axes[0].set(title="1. pair collision vs analytic", xlabel="steps per time unit (1/dt)",
                 ylabel="relative error (phase average)")
     for shape, d in res["trajectory"]["settle"].items():
         series(axes[1], d["runs"], "cpu_s", "relative_error", f"settle {shape}", marks[shape])
@@ -573,6 +641,9 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
         res["theta_fine"] = level_theta(
             FINE_DTS, seeds or 4, FINE_DTHETA, DT_REF_THETA, FINE_PILES, THETA_ELEMENTS, 70.0,
             log, workers, (), ("euler",), False)
+    if 5 in levels:
+        res["drop_statistics"] = level_drop_statistics(
+            (0.04, 0.01), seeds or 12, tuple(SHAPES), DTHETA, THETA_ELEMENTS, workers, log)
     if {1, 2, 3} <= set(levels):
         res["fronts"] = fronts(res)
         if plot:
@@ -580,6 +651,12 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
             res["plot"] = str(plot)
     res["seconds"] = time.perf_counter() - t0
     return res
+
+
+def _degrees(values: list[float]) -> str:
+    """A list of angles for a table cell, rounded to 0.01 degree."""
+    return "[" + ", ".join(f"{v:.2f}".rstrip("0").rstrip(".") if v == v else "nan"
+                           for v in values) + "]"
 
 
 def format_report(res: dict[str, Any]) -> str:
@@ -620,20 +697,20 @@ def format_report(res: dict[str, Any]) -> str:
         th = res["theta"]
         for pile, d in th["piles"].items():
             lines += ["", f"Level 3, Theta_s {pile}: ref (verlet dt = {th['dt_ref']:g}) "
-                      f"{d['theta_s_ref']}, scatter {d['seed_scatter']:.3g} deg, "
+                      f"{_degrees(d['theta_s_ref'])}, scatter {d['seed_scatter']:.3g} deg, "
                       f"dtheta {th['dtheta']:g}", "",
                       "| integrator | dt | Theta_s per seed | RMS error | seeds differing | "
                       "error/scatter | CPU s (median) |", "|---|---|---|---|---|---|---|"]
             for r in d["runs"].values():
                 eos = r["error_over_scatter"]
-                lines.append(f"| {r['integrator']} | {r['dt']:g} | {r['theta_s']} | "
+                lines.append(f"| {r['integrator']} | {r['dt']:g} | {_degrees(r['theta_s'])} | "
                              f"{r['rms_error']:.3g} | {r['seeds_differing']} | "
                              f"{'-' if eos is None else f'{eos:.3g}'} | "
                              f"{r['cpu_s_median']:.2f} |")
             pipe = d.get("pipeline") or {}
             if pipe:
                 lines += ["", f"whole case (preparation and tilt at dt, euler) against both at "
-                          f"the reference: ref {pipe['theta_s_ref']}, scatter "
+                          f"the reference: ref {_degrees(pipe['theta_s_ref'])}, scatter "
                           f"{pipe['seed_scatter']:.3g}", "",
                           "| dt | Theta_s per seed | RMS error | error/scatter | CPU s |",
                           "|---|---|---|---|---|"]
@@ -641,7 +718,7 @@ def format_report(res: dict[str, Any]) -> str:
                     if not k.startswith("euler_"):
                         continue
                     eos = r["error_over_scatter"]
-                    lines.append(f"| {k[6:]} | {r['theta_s']} | {r['rms_error']:.3g} | "
+                    lines.append(f"| {k[6:]} | {_degrees(r['theta_s'])} | {r['rms_error']:.3g} | "
                                  f"{'-' if eos is None else f'{eos:.3g}'} | "
                                  f"{r['cpu_s_median']:.2f} |")
         lines += ["", "theta_s_error_over_scatter (euler 0.01): "
@@ -651,15 +728,29 @@ def format_report(res: dict[str, Any]) -> str:
         th = res["theta_fine"]
         for pile, d in th["piles"].items():
             lines += ["", f"Level 4, Theta_s {pile}, increment {th['dtheta']:g} deg: ref "
-                      f"(verlet dt = {th['dt_ref']:g}) {d['theta_s_ref']}, scatter "
+                      f"(verlet dt = {th['dt_ref']:g}) {_degrees(d['theta_s_ref'])}, scatter "
                       f"{d['seed_scatter']:.3g} deg", "",
                       "| integrator | dt | Theta_s per seed | RMS error | error/scatter | CPU s |",
                       "|---|---|---|---|---|---|"]
             for r in d["runs"].values():
                 eos = r["error_over_scatter"]
-                lines.append(f"| {r['integrator']} | {r['dt']:g} | {r['theta_s']} | "
+                lines.append(f"| {r['integrator']} | {r['dt']:g} | {_degrees(r['theta_s'])} | "
                              f"{r['rms_error']:.3g} | {'-' if eos is None else f'{eos:.3g}'} | "
                              f"{r['cpu_s_median']:.2f} |")
+    if "drop_statistics" in res:
+        ds = res["drop_statistics"]
+        lines += ["", f"Level 5, dropped piles prepared and tilted at dt (euler), {ds['seeds']} "
+                  "seeds each:", "", "| shape | dt | Theta_s mean +- std | (diff)/SE | P_d mean "
+                  "+- std | (diff)/SE | top height mean | (diff)/SE | CPU s per case |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for shape, per in ds["shapes"].items():
+            for k, d in per.items():
+                t, p, h = ({k2: (math.nan if v is None else v) for k2, v in d[q].items()}
+                           for q in ("theta_s", "p_d", "top_height"))
+                lines.append(f"| {shape} | {k[6:]} | {t['mean']:.2f} +- {t['std']:.2f} | "
+                             f"{t['difference_over_se']:+.2f} | {p['mean']:.3f} +- {p['std']:.3f} "
+                             f"| {p['difference_over_se']:+.2f} | {h['mean']:.3f} | "
+                             f"{h['difference_over_se']:+.2f} | {d['cpu_s_median']:.2f} |")
     if "fronts" in res:
         lines += ["", "fronts: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in
                                              res["fronts"].items())]
@@ -690,9 +781,10 @@ def add_accuracy_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny workloads (seconds)")
     p.add_argument("--reps", type=int, default=None, help="timing repeats (median; default 3)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per pile (default 6)")
-    p.add_argument("--level", type=int, action="append", choices=(1, 2, 3, 4), default=None,
-                   help="run only this level (repeatable; default 1, 2, 3; level 4 is the "
-                   "finer-increment Theta_s check of the dropped piles)")
+    p.add_argument("--level", type=int, action="append", choices=(1, 2, 3, 4, 5), default=None,
+                   help="run only this level (repeatable; default 1, 2, 3; level 4: the "
+                   "finer-increment Theta_s check of the dropped piles; level 5: dropped piles "
+                   "prepared and tilted at dt = 0.04 vs 0.01 as distributions)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for the Theta_s tilts (level 3; default 1)")
     p.add_argument("--plot", default=None, help="work-precision PNG (e.g. "

@@ -78,3 +78,14 @@ def test_pareto_front():
 def test_cli_wiring():
     args = build_parser().parse_args(["bench", "accuracy", "--quick", "--level", "1"])
     assert args.func is ba.main_accuracy and args.level == [1]
+
+
+def test_drop_statistics_shape():
+    """Level 5 on tiny dropped piles: means, spreads and standardised differences exist; the
+    smallest step is the reference of the differences."""
+    res = ba.level_drop_statistics((0.04, 0.02), 2, ("monomer",), 2.0, 30, 1, lambda _m: None)
+    per = res["shapes"]["monomer"]
+    assert set(per) == {"euler_0.04", "euler_0.02"}
+    assert per["euler_0.02"]["p_d"]["difference_over_se"] == 0.0
+    for d in per.values():
+        assert d["theta_s"]["n"] <= 2 and 0.0 <= d["p_d"]["mean"] <= 1.0
