@@ -19,7 +19,8 @@ engine.stability.VERLET_SAFETY):
 2. Measured limit. Per integrator and loaded scene, the largest multiple of critical_dt at which
    the scene runs N steps (and at least T_REST time units) stably with ``check_step=False``: a
    scan of multiples, then bisection between the last stable and the first unstable scanned
-   multiple. Reported beside the computed
+   multiple; the measured limit is then the largest stable trial below the smallest unstable
+   trial of all (stability is not monotone in dt near the edge). Reported beside the computed
    limit (``critical_dt``) and, for 'verlet', the linear lattice limit (``linear_critical_dt``).
    Between "comes to rest" and "blows up" lies a band of steps at which the scene neither blows
    up nor comes to rest (it chatters at speeds ~1e-3, bounded, so no engine check fires): the
@@ -248,17 +249,24 @@ def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, .
     lo, hi = _bisect(results, 1, trial, bisections)
     rest_lo, rest_hi = _bisect(results, 2, trial, bisections)
     stable_above = [m for m, ok, _ in results if ok and math.isfinite(hi) and m > hi]
+    # stability is not monotone in dt near the edge (the rest bisection can find an unstable
+    # step below the scan's edge): the measured limit is the largest stable trial below the
+    # smallest unstable trial of all, the scan's edge is kept as scan_multiple
+    bad = min((p["multiple"] for p in points if p["outcome"] != "stable"), default=math.inf)
+    safe = max((p["multiple"] for p in points if p["outcome"] == "stable"
+                and p["multiple"] < bad), default=0.0)
     return {
         "scene": scene, "integrator": integrator, "contact": contact.as_dict(), "steps": steps,
         "computed_limit": limit, "linear_limit": linear_critical_dt(contact, integrator),
-        "measured_multiple": lo, "first_unstable_multiple": hi if math.isfinite(hi) else None,
-        "measured_limit": lo * limit,
+        "measured_multiple": safe, "first_unstable_multiple": bad if math.isfinite(bad) else None,
+        "measured_limit": safe * limit, "scan_multiple": lo,
+        "scan_first_unstable_multiple": hi if math.isfinite(hi) else None,
         "stable_scan_points_above_first_unstable": stable_above,
         "rest_multiple": rest_lo,
         "first_not_at_rest_multiple": rest_hi if math.isfinite(rest_hi) else None,
         "rest_limit": rest_lo * limit,
-        "unstable_below_measured": sorted(p["multiple"] for p in points
-                                          if p["outcome"] != "stable" and p["multiple"] < lo),
+        "unstable_below_scan_edge": sorted(p["multiple"] for p in points
+                                           if p["outcome"] != "stable" and p["multiple"] < lo),
         "points": sorted(points, key=lambda p: p["multiple"]),
     }
 
