@@ -372,9 +372,9 @@ def bench_skips(quick: bool = False, reps: int | None = None,
     res: dict[str, Any] = {"command": "repose bench skips" + (" --quick" if quick else ""),
                            **provenance(), "reps": reps, "cost": "process CPU time [s]"}
     t0 = time.perf_counter()
-    res["rebuild"] = skip_rebuild(2000 if quick else 20_000, reps)
+    res["rebuild"] = skip_rebuild(2000 if quick else 100_000, reps)
     log("skips: rebuild done")
-    res["rotation"] = skip_rotation(2000 if quick else 20_000, reps)
+    res["rotation"] = skip_rotation(2000 if quick else 100_000, reps)
     log("skips: rotation done")
     res["tilt_stop"] = skip_tilt_stop(reps, 1.0 if quick else 0.5, 40.0 if quick else 60.0)
     log("skips: tilt_stop done")
