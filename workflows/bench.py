@@ -13,8 +13,9 @@ two side walls lined with immobile disks spaced 0.8, wall-to-wall width W):
 - ``mono_700_settled`` / ``dimer_700_settled``: 700 elements (350 rigid dimers) released from
   the loose square lattice (``layout=drop``, W = 20), dropped and settled for 200,000 steps in
   this engine, then written to a LAMMPS data file that both codes read (velocities zeroed).
-- ``mono_10000_hex`` / ``mono_100000_hex``: monomers on the triangular lattice resting on the
-  floor (``layout=hex``, W = 100 / 400), relaxed 5,000 steps (LAMMPS's ``hexrelaxed``).
+- ``mono_700_hex`` / ``mono_10000_hex`` / ``mono_100000_hex``: monomers on the triangular
+  lattice resting on the floor (``layout=hex``, W = 20 / 100 / 400), relaxed 5,000 steps
+  (LAMMPS's ``hexrelaxed``): the same kind of pile at three sizes, for the cost against N.
 
 Prepared scenes are cached (``$REPOSE_BENCH_CACHE``, default ``<tmp>/repose-bench``); a
 different cache gives a different (equally valid) pile. With ``lammps_data=DIR`` the scenes are
@@ -60,6 +61,7 @@ WARMUP_STEPS = 50
 SCENES: dict[str, tuple[str, str, int, float, int]] = {
     "mono_700_settled": ("mono", "drop", 700, 20.0, 20_000),
     "dimer_700_settled": ("dimer", "drop", 700, 20.0, 20_000),
+    "mono_700_hex": ("mono", "hex", 700, 20.0, 20_000),
     "mono_10000_hex": ("mono", "hex", 10_000, 100.0, 4_000),
     "mono_100000_hex": ("mono", "hex", 100_000, 400.0, 500),
 }
@@ -279,6 +281,19 @@ def prepare_scene(key: str, lammps_data: Path | None = None, log=print) -> tuple
 def load_scene(path: Path, shape: str):
     """State at rest from a data file."""
     return pile_to_state(read_lammps_data(path, shape))
+
+
+def list_stats(state) -> dict:
+    """Half-list entries and touching pairs per mobile element (default skin)."""
+    from engine import ContactParams, RunParams, Simulation
+
+    sim = Simulation(state.copy(), ContactParams(), RunParams(dt=DT))
+    start, idx = sim.neighbor_list()
+    rows = np.repeat(np.arange(state.n_mobile), np.diff(start))
+    d = np.hypot(*(state.pos[idx] - state.pos[rows]).T)
+    n = state.n_mobile
+    return {"skin": sim.run_params.skin, "list_entries_per_element": float(len(idx) / n),
+            "contacts_per_element": float(np.sum(d < 2 * RADIUS) / n)}
 
 
 # --------------------------------------------------------------------------- timing
@@ -501,7 +516,7 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
                                          if threads and n_el >= PARALLEL_MIN_N else [])
             path, info = prepare_scene(key, Path(lammps_data) if lammps_data else None, log)
             state0 = load_scene(path, shape)
-            res["scenes"][key] = {"n_mobile": state0.n_mobile,
+            res["scenes"][key] = {**list_stats(state0), "n_mobile": state0.n_mobile,
                                   "n_wall": state0.n_elem - state0.n_mobile,
                                   "n_grain": state0.n_grain, "steps": steps,
                                   "data_file": str(path), **info}
