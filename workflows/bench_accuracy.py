@@ -502,10 +502,15 @@ def fronts(res: dict[str, Any]) -> dict[str, list[str]]:
     for key in ("restitution_error", "t_c_error"):
         out[f"collision_{key}"] = pareto_front(
             [(r["steps_per_time"], r[key], k) for k, r in c.items()])
-    for part in ("settle", "collapse"):
-        for shape, d in res["trajectory"][part].items():
-            out[f"{part}_{shape}"] = pareto_front(
-                [(r["cpu_s"], r["relative_error"], k) for k, r in d["runs"].items()])
+    for shape, d in res["trajectory"]["settle"].items():
+        out[f"settle_{shape}"] = pareto_front(
+            [(r["cpu_s"], r["relative_error"], k) for k, r in d["runs"].items()])
+    for shape, d in res["trajectory"]["collapse"].items():
+        # the early window is the discretisation error; the full one is dominated by divergence
+        out[f"collapse_{shape}_early"] = pareto_front(
+            [(r["cpu_s"], r["relative_error_early"], k) for k, r in d["runs"].items()])
+        out[f"collapse_{shape}_full"] = pareto_front(
+            [(r["cpu_s"], r["relative_error"], k) for k, r in d["runs"].items()])
     for pile, d in res["theta"]["piles"].items():
         pts = [(r["cpu_s_median"], r["rms_error"], k) for k, r in d["runs"].items()
                if r["rms_error"] == r["rms_error"]]
@@ -531,14 +536,20 @@ def choose_default(res: dict[str, Any], target: float = 0.25) -> dict[str, Any]:
             "cheapest_meeting_target": meets[0]["label"] if meets else None}
 
 
-def plot_work_precision(res: dict[str, Any], path: str | Path) -> None:
-    """Work-precision diagram (matplotlib, Agg): one panel per level, error vs CPU time."""
+def plot_work_precision(res: dict[str, Any], path: str | Path,
+                        chosen: tuple[str, float] | None = None) -> None:
+    """Work-precision diagram (matplotlib, Agg): one panel per level, error vs CPU time.
+
+    A star marks the present default (DEFAULT), a red ring the ``chosen`` (integrator, dt).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
+    fig, grid = plt.subplots(2, 2, figsize=(13, 9.5))
+    axes = grid.ravel()
     colors = {"euler": "tab:blue", "verlet": "tab:orange"}
     marks = {"monomer": "o", "dimer": "s"}
 
@@ -553,6 +564,9 @@ def plot_work_precision(res: dict[str, Any], path: str | Path) -> None:
             for r, xi, yi in zip(rs, x, y, strict=True):
                 if (integ, r["dt"]) == DEFAULT:
                     ax.plot([xi], [yi], marker="*", ms=16, color="k", zorder=5)
+                if chosen is not None and (integ, r["dt"]) == chosen:
+                    ax.plot([xi], [yi], marker="o", ms=15, mfc="none", mec="red", mew=2,
+                            zorder=6)
                 ax.annotate(f"{r['dt']:g}", (xi, yi), fontsize=6, xytext=(2, 2),
                             textcoords="offset points")
 
@@ -586,18 +600,28 @@ def plot_work_precision(res: dict[str, Any], path: str | Path) -> None:
             for r, xi, yi in zip(sel, x, y, strict=True):
                 if (integ, r["dt"]) == DEFAULT:
                     ax.plot([xi], [yi], marker="*", ms=16, color="k", zorder=5)
+                if chosen is not None and (integ, r["dt"]) == chosen:
+                    ax.plot([xi], [yi], marker="o", ms=15, mfc="none", mec="red", mew=2,
+                            zorder=6)
         sc = d["seed_scatter"]
         if sc and math.isfinite(sc):
             ax.axhline(0.25 * sc, color=f"C{i + 2}", ls=":", lw=1.2,
                        label=f"scatter/4 {pile}")
-    ax.set(title=f"3. Theta_s, RMS over seeds (0 drawn at {floor:g})",
+    ax.set(title=f"3. Theta_s vs the small-step value, RMS over seeds (0 drawn at {floor:g})",
            xlabel="CPU time per tilt [s]", ylabel="Theta_s error [degree]")
+    if all(r["rms_error"] == 0 for d in res["theta"]["piles"].values()
+           for r in d["runs"].values()):
+        ax.text(0.03, 0.5, f"every error is 0 at the tilt increment {res['theta']['dtheta']:g}"
+                " degree\n(dotted: a quarter of the seed scatter of each pile)",
+                transform=ax.transAxes, fontsize=8)
     for ax in axes:
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=6)
-    fig.suptitle("repose work-precision (star: default euler dt = 0.01)")
+    fig.suptitle("repose work-precision (star: present default euler dt = 0.01"
+                 + (f"; red ring: chosen {chosen[0]} dt = {chosen[1]:g})" if chosen else ")"))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -790,12 +814,31 @@ def add_accuracy_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, help="work-precision PNG (e.g. "
                    "benchmarks/work_precision.png)")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
+    p.add_argument("--from-json", default=None, metavar="FILE",
+                   help="run nothing: read a result written by --out, print its tables and draw "
+                   "--plot from it")
+    p.add_argument("--chosen", default=None, metavar="INTEGRATOR:DT",
+                   help="ring this point in the plot (e.g. euler:0.04)")
     p.set_defaults(func=main_accuracy)
     return p
 
 
 def main_accuracy(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench accuracy``."""
+    chosen = None
+    if args.chosen:
+        integ, _, dt = args.chosen.partition(":")
+        chosen = (integ, float(dt))
+    if args.from_json:
+        res = json.loads(Path(args.from_json).read_text())
+        for r in res.get("collision", {}).get("runs", {}).values():
+            r.setdefault("steps_per_time", 1.0 / r["dt"])  # results written before it existed
+        if all(k in res for k in ("collision", "trajectory", "theta")):
+            res["fronts"] = fronts(res)
+        if args.plot:
+            plot_work_precision(res, args.plot, chosen)
+        print(json.dumps(res) if args.json else format_report(res))
+        return 0
     levels = tuple(sorted(set(args.level))) if args.level else (1, 2, 3)
     res = _jsonable(bench_accuracy(args.quick, args.reps, args.seeds, args.plot, levels,
                                    args.workers))
