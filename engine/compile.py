@@ -26,7 +26,8 @@ def _tiny_state():
 
 
 def warm_up() -> dict[str, float]:
-    """Compile or load every entry point; return seconds spent per (integrator, mode)."""
+    """Compile or load every entry point; return seconds spent per (integrator or dynamics,
+    mode)."""
     out: dict[str, float] = {}
     contact = ContactParams()
     for integrator in ("euler", "verlet"):
@@ -42,4 +43,9 @@ def warm_up() -> dict[str, float]:
             sim.energies()
             sim.grain_loads()
             out[f"{integrator}/{label}"] = time.perf_counter() - t0
+    for label, kw in (("half", {"newton3": True}), ("full", {"newton3": False})):
+        t0 = time.perf_counter()
+        sim = Simulation(_tiny_state(), contact, RunParams(dynamics="overdamped", **kw))
+        sim.run(3)
+        out[f"overdamped/{label}"] = time.perf_counter() - t0
     return out

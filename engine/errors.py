@@ -30,7 +30,8 @@ class Unstable(EngineError):
     """A run stopped because it blew up (non-finite values, overlap, energy growth).
 
     Attributes:
-        reason: short code: 'nonfinite', 'overlap' or 'energy_growth'.
+        reason: short code: 'nonfinite', 'overlap', 'energy_growth' or 'noconverge' (the
+            overdamped velocity solve).
         step: step at which it was detected.
         diagnosis: a sentence saying what was seen and what to change.
     """

@@ -48,6 +48,7 @@ OK = 0
 REBUILD = 1
 NONFINITE = 2
 OVERLAP = 3
+NOCONVERGE = 4  # overdamped dynamics: the velocity solve did not converge
 
 # force-loop modes
 SERIAL_FULL = 0
@@ -985,3 +986,272 @@ def energies(pos, com, com_vel, omega, mass, inertia, nbr_start, nbr_idx, n_mobi
             if d < p.radius:
                 ue += 0.5 * kk * (p.radius - d) ** 2
     return ke, ue, ug
+
+
+# ------------------------------------------------------------------ overdamped dynamics
+# RunParams.dynamics = 'overdamped' drops inertia. Every force of SPEC §1 is affine in the mobile
+# velocities, F(x, v) = F(x, 0) + D(x) v, D the (negative) damping of contacts, flat walls and the
+# plate drag; without m dv/dt each grain is in force balance, F(x, v) = 0, i.e. a linear system
+# for the grain velocities u = (V, omega):
+#     A u = b,   A = -J^T D J (symmetric; positive definite when eta > 0),   b = J^T F(x, 0),
+# J the rigid-body map of grain velocities to element velocities (walls keep their own velocity
+# in F(x, 0)). It is solved every step by conjugate gradients with a Jacobi preconditioner, A
+# applied matrix-free (a force pass with k_g = g = 0, reduced onto the grains), warm-started from
+# the last velocities; positions then advance by explicit Euler, x += dt u. Two free elements
+# pressed to overlap delta relax as d delta/dt = -2 k_g delta / (eta + 2 gamma) (m_d = m).
+# Serial only (a parallel run uses the full-list gather on one thread).
+
+OD_TOL = 1e-10  # CG stops when |b - A u| <= OD_TOL |b|
+OD_MAX_ITER = 1000
+
+
+@njit(**INLINE_FLAGS)
+def _od_diag_terms(dx, dy, nx, ny, a, b):
+    """Diagonal of d^T (a n n^T + b t t^T) d for the (V_x, V_y, omega) of one element's grain,
+    d = (dx, dy) the element's offset from the grain centre, t = (-n_y, n_x)."""
+    dn = dx * ny - dy * nx  # d x n
+    dtt = dx * nx + dy * ny  # d x t
+    return a * nx * nx + b * ny * ny, a * ny * ny + b * nx * nx, a * dn * dn + b * dtt * dtt
+
+
+@njit(**JIT_FLAGS)
+def _od_diagonal(pos, com, grain_start, grain_of, nbr_start, nbr_idx, half, n_mobile, planes, p,
+                 inv_diag):
+    """Inverse of A's diagonal per grain, (n_grain, 3) (0 for the rotation of one-element
+    grains, which carry none)."""
+    dia2 = 4.0 * p.radius * p.radius
+    md_m = 0.5 * p.mass if p.reduced_mass > 0.0 else p.mass
+    md_w = p.mass
+    n_grain = grain_start.shape[0] - 1
+    diag = np.zeros((n_grain, 3))
+    for g in range(n_grain):
+        for i in range(grain_start[g], grain_start[g + 1]):
+            dx = pos[i, 0] - com[g, 0]
+            dy = pos[i, 1] - com[g, 1]
+            diag[g, 0] += p.eta * p.mass
+            diag[g, 1] += p.eta * p.mass
+            diag[g, 2] += p.eta * p.mass * (dx * dx + dy * dy)
+    for i in range(n_mobile):
+        gi = grain_of[i]
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            rx = pos[j, 0] - xi
+            ry = pos[j, 1] - yi
+            r2 = rx * rx + ry * ry
+            if r2 < dia2:
+                inv = 1.0 / math.sqrt(r2)
+                nx = rx * inv
+                ny = ry * inv
+                mobile = j < n_mobile
+                md = md_m if mobile else md_w
+                tx, ty, tw = _od_diag_terms(xi - com[gi, 0], yi - com[gi, 1], nx, ny,
+                                            p.gamma * md, p.gamma_s * md)
+                diag[gi, 0] += tx
+                diag[gi, 1] += ty
+                diag[gi, 2] += tw
+                if half and mobile:  # the half list holds the pair once: j's share here
+                    gj = grain_of[j]
+                    tx, ty, tw = _od_diag_terms(pos[j, 0] - com[gj, 0], pos[j, 1] - com[gj, 1],
+                                                nx, ny, p.gamma * md, p.gamma_s * md)
+                    diag[gj, 0] += tx
+                    diag[gj, 1] += ty
+                    diag[gj, 2] += tw
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
+            if d < p.radius:
+                tx, ty, tw = _od_diag_terms(xi - com[gi, 0], yi - com[gi, 1], planes[q, 0],
+                                            planes[q, 1], p.gamma * p.mass, p.gamma_s * p.mass)
+                diag[gi, 0] += tx
+                diag[gi, 1] += ty
+                diag[gi, 2] += tw
+    for g in range(n_grain):
+        for c in range(3):
+            inv_diag[g, c] = 1.0 / diag[g, c] if diag[g, c] > 0.0 else 0.0
+
+
+@njit(**JIT_FLAGS)
+def _od_forces(pos, vel, mm, mw, nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy, force,
+               ovl):
+    """Element forces (half list or full-list gather); returns the largest overlap."""
+    if half:
+        return _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, False, force, ovl)
+    _forces_full(pos, vel, nbr_start, nbr_idx, n_mobile, planes, p, gx, gy, force, ovl)
+    om = 0.0
+    for i in range(n_mobile):
+        if ovl[i] > om:
+            om = ovl[i]
+    return om
+
+
+@njit(**JIT_FLAGS)
+def _od_apply(u, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx, half, n_mobile, planes,
+              pd, force, ovl, out):
+    """out = A u: element velocities J u into wv (walls stay 0), the damping-only force pass
+    with pd (k_g = g = 0), reduced onto the grains with the sign flipped."""
+    for g in range(grain_start.shape[0] - 1):
+        for i in range(grain_start[g], grain_start[g + 1]):
+            dx = pos[i, 0] - com[g, 0]
+            dy = pos[i, 1] - com[g, 1]
+            wv[i, 0] = u[g, 0] - u[g, 2] * dy
+            wv[i, 1] = u[g, 1] + u[g, 2] * dx
+    _od_forces(pos, wv, mm, mw, nbr_start, nbr_idx, half, n_mobile, planes, pd, 0.0, 0.0, force,
+               ovl)
+    for g in range(grain_start.shape[0] - 1):
+        fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
+        out[g, 0] = -fx
+        out[g, 1] = -fy
+        out[g, 2] = -tq
+
+
+@njit(**INLINE_FLAGS)
+def _od_dot(a, b):
+    s = 0.0
+    for g in range(a.shape[0]):
+        s += a[g, 0] * b[g, 0] + a[g, 1] * b[g, 1] + a[g, 2] * b[g, 2]
+    return s
+
+
+@njit(**JIT_FLAGS)
+def _od_solve(u, b, inv_diag, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx, half,
+              n_mobile, planes, pd, force, ovl, r, z, s, a_s):
+    """Preconditioned conjugate gradients for A u = b, u the start on entry and the solution on
+    exit. Returns the iterations taken, or -1 without convergence in OD_MAX_ITER."""
+    b_norm = math.sqrt(_od_dot(b, b))
+    if b_norm == 0.0:
+        u[:, :] = 0.0
+        return 0
+    _od_apply(u, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx, half, n_mobile, planes,
+              pd, force, ovl, a_s)
+    for g in range(u.shape[0]):
+        for c in range(3):
+            r[g, c] = b[g, c] - a_s[g, c]
+            z[g, c] = inv_diag[g, c] * r[g, c]
+            s[g, c] = z[g, c]
+    rz = _od_dot(r, z)
+    for it in range(OD_MAX_ITER):
+        if not math.sqrt(_od_dot(r, r)) > OD_TOL * b_norm:
+            return it
+        _od_apply(s, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx, half, n_mobile,
+                  planes, pd, force, ovl, a_s)
+        alpha = rz / _od_dot(s, a_s)
+        for g in range(u.shape[0]):
+            for c in range(3):
+                u[g, c] += alpha * s[g, c]
+                r[g, c] -= alpha * a_s[g, c]
+                z[g, c] = inv_diag[g, c] * r[g, c]
+        rz_new = _od_dot(r, z)
+        beta = rz_new / rz
+        rz = rz_new
+        for g in range(u.shape[0]):
+            for c in range(3):
+                s[g, c] = z[g, c] + beta * s[g, c]
+    return -1
+
+
+@njit(**JIT_FLAGS)
+def advance_overdamped(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start, grain_of,
+                       body_offset, nbr_start, nbr_idx, pos_ref, planes, p, pd, gravity_angle,
+                       gravity_rate, move_walls, n_steps, mode, skin):
+    """Overdamped counterpart of ``advance`` (see the section comment above).
+
+    Args: as for ``advance``; grain_of: (n_elem,) grain of each element; pd: p with k_g and
+    gravity set to 0 (the damping-only force pass). Returns (status, steps_done, gravity_angle,
+    max_overlap, cg_iterations): status OK, REBUILD, NONFINITE, OVERLAP or NOCONVERGE (CG did
+    not reach OD_TOL; the step is not taken); cg_iterations summed over the steps taken.
+    """
+    n_mobile = body_offset.shape[0]
+    n_grain = com.shape[0]
+    limit2 = 0.25 * skin * skin
+    dt = p.dt
+    theta = gravity_angle
+    half = mode == SERIAL_HALF
+    if half:
+        mm, mw = _split_half(nbr_start, nbr_idx, n_mobile)
+    else:
+        mm = np.zeros((0, 2), dtype=np.int32)
+        mw = mm
+    wv = np.zeros_like(vel)
+    u = np.empty((n_grain, 3))
+    b = np.empty((n_grain, 3))
+    inv_diag = np.empty((n_grain, 3))
+    r = np.empty((n_grain, 3))
+    z = np.empty((n_grain, 3))
+    s = np.empty((n_grain, 3))
+    a_s = np.empty((n_grain, 3))
+    for g in range(n_grain):
+        u[g, 0] = com_vel[g, 0]
+        u[g, 1] = com_vel[g, 1]
+        u[g, 2] = omega[g]
+    om = 0.0
+    iters = 0
+    for step in range(n_steps):
+        gx = p.gravity * math.sin(theta)
+        gy = -p.gravity * math.cos(theta)
+        # b = J^T F(x, 0): mobile velocities zero, walls at their own
+        for i in range(n_mobile):
+            vel[i, 0] = 0.0
+            vel[i, 1] = 0.0
+        om_step = _od_forces(pos, vel, mm, mw, nbr_start, nbr_idx, half, n_mobile, planes, p,
+                             gx, gy, force, ovl)
+        for g in range(n_grain):
+            fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
+            b[g, 0] = fx
+            b[g, 1] = fy
+            b[g, 2] = tq
+        _od_diagonal(pos, com, grain_start, grain_of, nbr_start, nbr_idx, half, n_mobile, planes,
+                     p, inv_diag)
+        it = _od_solve(u, b, inv_diag, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx,
+                       half, n_mobile, planes, pd, force, ovl, r, z, s, a_s)
+        if it < 0:
+            return NOCONVERGE, step, theta, om, iters
+        iters += it
+        n_bad = 0
+        n_far = 0
+        for g in range(n_grain):
+            x = com[g, 0] + dt * u[g, 0]
+            y = com[g, 1] + dt * u[g, 1]
+            com[g, 0] = x
+            com[g, 1] = y
+            com_vel[g, 0] = u[g, 0]
+            com_vel[g, 1] = u[g, 1]
+            st = grain_start[g]
+            en = grain_start[g + 1]
+            if en - st == 1:
+                pos[st, 0] = x
+                pos[st, 1] = y
+                vel[st, 0] = u[g, 0]
+                vel[st, 1] = u[g, 1]
+                bb, ff = _check_move(x, y, pos_ref[st, 0], pos_ref[st, 1], limit2)
+                n_bad += bb
+                n_far += ff
+            else:
+                a = angle[g] + dt * u[g, 2]
+                angle[g] = a
+                omega[g] = u[g, 2]
+                c = math.cos(a)
+                sn = math.sin(a)
+                for i in range(st, en):
+                    xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x,
+                                                  y, u[g, 0], u[g, 1], u[g, 2])
+                    pos[i, 0] = xe
+                    pos[i, 1] = ye
+                    vel[i, 0] = vxe
+                    vel[i, 1] = vye
+                    bb, ff = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+                    n_bad += bb
+                    n_far += ff
+        if move_walls:
+            w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
+            n_bad += w_bad
+            n_far += w_far
+        theta += gravity_rate * dt
+        om = max(om, om_step)
+        if n_bad > 0:
+            return NONFINITE, step + 1, theta, om, iters
+        if om_step > p.overlap_max:
+            return OVERLAP, step + 1, theta, om, iters
+        if n_far > 0:
+            return REBUILD, step + 1, theta, om, iters
+    return OK, n_steps, theta, om, iters

@@ -13,6 +13,7 @@ from typing import Literal, NamedTuple
 
 Integrator = Literal["euler", "verlet"]
 INTEGRATORS: tuple[str, ...] = ("euler", "verlet")
+DYNAMICS: tuple[str, ...] = ("inertial", "overdamped")
 DAMPING_MASSES: tuple[str, ...] = ("element", "reduced")
 PLATE_FRICTIONS: tuple[str, ...] = ("viscous", "coulomb")
 
@@ -117,6 +118,10 @@ class RunParams:
         parallel: use the prange force loop (full list, gather) instead of the serial one.
         newton3: serial path only: half neighbour list and Newton's third law.
         energy_check_every: steps between the energy-growth checks (also the chunk length).
+        dynamics: 'inertial' (Newton's m dv/dt = sum F, SPEC §1's default reading) or
+            'overdamped' (inertia dropped: each grain's velocity solves the force balance
+            F(x, v) = 0, see kernels "overdamped dynamics"; positions by explicit Euler,
+            ``integrator`` unused). Overdamped needs viscous plate friction with eta > 0.
     """
 
     dt: float = 0.01
@@ -126,6 +131,7 @@ class RunParams:
     parallel: bool = False
     newton3: bool = True
     energy_check_every: int = 2000
+    dynamics: str = "inertial"
 
     def __post_init__(self) -> None:
         _check("dt", self.dt, 0.0, open_low=True)
@@ -133,6 +139,8 @@ class RunParams:
         _check("overlap_max_fraction", self.overlap_max_fraction, 0.0, 2.0, open_low=True)
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator = {self.integrator!r}; allowed: {INTEGRATORS}")
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics = {self.dynamics!r}; allowed: {DYNAMICS}")
         if self.energy_check_every < 1:
             raise ValueError(
                 f"energy_check_every = {self.energy_check_every}; allowed: an integer >= 1"
@@ -141,6 +149,22 @@ class RunParams:
     @property
     def integrator_code(self) -> int:
         return INTEGRATORS.index(self.integrator)
+
+
+def check_dynamics(contact: ContactParams, run: RunParams) -> None:
+    """Refuse contact parameters the chosen dynamics cannot use (ValueError naming both)."""
+    if run.dynamics != "overdamped":
+        return
+    if contact.plate_friction != "viscous":
+        raise ValueError(
+            f"plate_friction = {contact.plate_friction!r} with dynamics = 'overdamped'; allowed: "
+            "'viscous' (the overdamped velocity solve needs forces linear in the velocity)"
+        )
+    if not contact.eta > 0.0:
+        raise ValueError(
+            f"eta = {contact.eta!r} with dynamics = 'overdamped'; allowed: eta > 0 (a grain "
+            "without contacts has no defined velocity without plate drag)"
+        )
 
 
 def as_kernel(contact: ContactParams, run: RunParams) -> KernelParams:

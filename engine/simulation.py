@@ -16,7 +16,7 @@ import numpy as np
 
 from . import kernels, neighbors
 from .errors import Unstable
-from .params import ContactParams, RunParams, as_kernel
+from .params import ContactParams, RunParams, as_kernel, check_dynamics
 from .stability import check_dt
 from .state import State
 
@@ -28,6 +28,7 @@ class Status(IntEnum):
     REBUILD = kernels.REBUILD
     NONFINITE = kernels.NONFINITE
     OVERLAP = kernels.OVERLAP
+    NOCONVERGE = kernels.NOCONVERGE
 
 
 class Recorder(Protocol):
@@ -46,6 +47,7 @@ class Counters:
     element_steps: int = 0
     rebuilds: int = 0
     wall_time: float = 0.0
+    cg_iterations: int = 0  # overdamped dynamics: velocity-solve iterations (force passes)
 
 
 @dataclass(frozen=True)
@@ -87,8 +89,12 @@ class Simulation:
         self.state = state
         self.contact = contact or ContactParams()
         self.run_params = run or RunParams()
+        check_dynamics(self.contact, self.run_params)
+        self.overdamped = self.run_params.dynamics == "overdamped"
         self.dt_limit = check_dt(self.contact, self.run_params) if check_step else math.inf
         self.kp = as_kernel(self.contact, self.run_params)
+        # the damping-only force pass of the overdamped velocity solve
+        self._kp_damping = self.kp._replace(k_g=0.0, gravity=0.0)
         self.gravity_rate = 0.0
         self.move_walls = False
         self.counters = Counters()
@@ -108,7 +114,7 @@ class Simulation:
         self._energy_ref: float | None = None
         self.max_overlap = 0.0
         self.rebuild()
-        if self.run_params.integrator == "verlet" and state.step == 0:
+        if self.run_params.integrator == "verlet" and not self.overdamped and state.step == 0:
             self._prime()
 
     # ------------------------------------------------------------------ lists
@@ -211,13 +217,24 @@ class Simulation:
                     triggers.append(until_every)
                 for every in triggers:
                     n = min(n, every - s.step % every)
-                status, done, theta, om, phase = kernels.advance(
-                    s.pos, s.vel, self._force, self._ovl, s.com, s.angle, s.com_vel, s.omega,
-                    s.acc, s.alpha, s.grain_start, s.body_offset, s.mass, s.inertia,
-                    self._nbr_start, self._nbr_idx, self._pos_ref, s.planes, self.kp,
-                    s.gravity_angle, self.gravity_rate, self.move_walls, n,
-                    rp.integrator_code, self.mode, rp.skin, self._phase,
-                )
+                if self.overdamped:
+                    status, done, theta, om, iters = kernels.advance_overdamped(
+                        s.pos, s.vel, self._force, self._ovl, s.com, s.angle, s.com_vel,
+                        s.omega, s.grain_start, s.grain_of, s.body_offset, self._nbr_start,
+                        self._nbr_idx, self._pos_ref, s.planes, self.kp, self._kp_damping,
+                        s.gravity_angle, self.gravity_rate, self.move_walls, n, self.mode,
+                        rp.skin,
+                    )
+                    self.counters.cg_iterations += int(iters)
+                    phase = 0
+                else:
+                    status, done, theta, om, phase = kernels.advance(
+                        s.pos, s.vel, self._force, self._ovl, s.com, s.angle, s.com_vel,
+                        s.omega, s.acc, s.alpha, s.grain_start, s.body_offset, s.mass,
+                        s.inertia, self._nbr_start, self._nbr_idx, self._pos_ref, s.planes,
+                        self.kp, s.gravity_angle, self.gravity_rate, self.move_walls, n,
+                        rp.integrator_code, self.mode, rp.skin, self._phase,
+                    )
                 s.step += done
                 s.time += done * rp.dt
                 s.gravity_angle = float(theta)
@@ -239,6 +256,14 @@ class Simulation:
                         f"overlap {om:.4g} beyond {rp.overlap_max_fraction:g} r_g = "
                         f"{self.kp.overlap_max:.4g} at dt = {rp.dt:g} (computed limit "
                         f"{self.dt_limit:.4g}); the step is too large or k_g too soft for the load",
+                    )
+                elif status == Status.NOCONVERGE:
+                    raise Unstable(
+                        "noconverge", s.step,
+                        f"the overdamped velocity solve did not converge in "
+                        f"{kernels.OD_MAX_ITER} iterations at dt = {rp.dt:g} (computed limit "
+                        f"{self.dt_limit:.4g}); the contact network is singular or the step "
+                        "too large",
                     )
                 if s.step % rp.energy_check_every == 0:
                     self._check_energy()

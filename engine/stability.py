@@ -25,6 +25,11 @@ piles measured in benchmarks/stability.md (at a factor of 0.5) also showed a ban
 "chatter" — no blow-up, but no rest either — from 0.46 (k_g = 50) and 0.48 (k_g = 20) of the
 linear limit. The Verlet limit is therefore the linear one times VERLET_SAFETY = 0.45, a
 measured factor below every observed failure.
+
+Overdamped dynamics (RunParams.dynamics = 'overdamped') solves C v = -K x for the velocity and
+steps x += dt v: explicit Euler on x' = -C^{-1} K x, stable while dt lambda <= 2 for every
+eigenvalue lambda of C^{-1} K (real and >= 0: both symmetric, C positive definite); see
+``overdamped_critical_dt`` for the bound used.
 """
 
 from __future__ import annotations
@@ -36,9 +41,10 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import StepTooLarge
-from .params import INTEGRATORS, ContactParams, RunParams
+from .params import INTEGRATORS, ContactParams, RunParams, check_dynamics
 
 VERLET_SAFETY = 0.45
+OVERDAMPED_SAFETY = 0.5
 
 
 @dataclass(frozen=True)
@@ -183,6 +189,36 @@ def critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
     return VERLET_SAFETY * linear if integrator == "verlet" else linear
 
 
+def overdamped_critical_dt(contact: ContactParams) -> float:
+    """Largest stable step of the overdamped dynamics, a bound over every packing [time].
+
+    Per unit mass the dynamics is x' = -C^{-1} K x, stable while dt lambda <= 2 for every
+    eigenvalue of C^{-1} K. Every bond's damping is at least gamma_min times its stiffness over
+    k_g (gamma_min = gamma m_d/m of a mobile pair, <= gamma of a wall contact), so
+    C >= eta + (gamma_min/k_g) K and lambda <= K_max / (eta + gamma_min K_max / k_g); with at most
+    six contacts per element, Gershgorin gives K_max <= 12 k_g. The triangular lattice's own
+    limit (C(q)^{-1} K(q) over its zone) is not a bound here: a pressed pair or chain, with fewer
+    damped bonds per unit stiffness, blows up first (measured: a lattice pile at 0.9 of the
+    lattice value). Rigid clumps only add damping for the same stiffness. The bound is linear:
+    contacts that open and close within a step make a piecewise-linear map it does not cover,
+    and flowing piles (tilted 25°, 60 elements) failed from 0.7 of it at k_g = 1000,
+    gamma = gamma_s = 100 (0.95 at the defaults) while every scene measured ran at 0.5; the
+    limit is the bound times OVERDAMPED_SAFETY = 0.5.
+    """
+    md = 0.5 if contact.damping_mass == "reduced" else 1.0
+    k_max = 12.0 * contact.k_g
+    lam = k_max / (contact.eta + contact.gamma * md * k_max / contact.k_g)
+    return OVERDAMPED_SAFETY * 2.0 / lam
+
+
+def step_limit(contact: ContactParams, run: RunParams) -> tuple[float, str]:
+    """(stability limit [time], name of the scheme) for these contacts and run settings."""
+    check_dynamics(contact, run)
+    if run.dynamics == "overdamped":
+        return overdamped_critical_dt(contact), "overdamped"
+    return critical_dt(contact, run.integrator), run.integrator
+
+
 def linear_critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
     """The linear lattice limit without the Verlet safety factor [time] (for benchmarks)."""
     return _critical_dt_cached(contact, integrator)
@@ -190,10 +226,10 @@ def linear_critical_dt(contact: ContactParams, integrator: str = "euler") -> flo
 
 def check_dt(contact: ContactParams, run: RunParams) -> float:
     """Return the stability limit, or raise StepTooLarge when run.dt is at or beyond it."""
-    limit = critical_dt(contact, run.integrator)
+    limit, scheme = step_limit(contact, run)
     if not run.dt < limit:
         raise StepTooLarge(
-            run.dt, limit, run.integrator,
+            run.dt, limit, scheme,
             f"k_g = {contact.k_g:g}, gamma = {contact.gamma:g}, gamma_s = {contact.gamma_s:g}, "
             f"eta = {contact.eta:g}, m = {contact.mass:g}",
         )

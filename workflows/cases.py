@@ -171,15 +171,19 @@ def _check(o: CaseObjects) -> None:
     """Checks that involve several keys, before any work (SPEC §1 time step, §2 scenes)."""
     import engine
 
+    scheme = (f"integrator '{o.run.integrator}'" if o.run.dynamics == "inertial"
+              else "the overdamped dynamics")
     try:
         engine.check_dt(o.contact, o.run)
     except engine.StepTooLarge as e:
         raise ParameterError(
             "model.dt",
-            f"dt < {e.limit:.4g}, the stability limit of integrator '{o.run.integrator}' for "
+            f"dt < {e.limit:.4g}, the stability limit of {scheme} for "
             f"k_g = {o.contact.k_g:g}, gamma = {o.contact.gamma:g}, "
             f"gamma_s = {o.contact.gamma_s:g}, eta = {o.contact.eta:g}",
         ) from e
+    except ValueError as e:  # dynamics against the contact law (params.check_dynamics)
+        raise ParameterError("model.dynamics", f"'inertial' here: {e}") from e
     r = o.contact.radius
     inner = o.box.right_x
     length = (o.aspect - 1) * o.spacing + 2.0 * r

@@ -24,7 +24,8 @@ table          keys
 [model]        engine.ContactParams fields (k_g, gamma, gamma_s, eta, gravity, radius, mass,
                damping_mass, plate_friction, mu_p, v_reg) and engine.RunParams fields except
                ``parallel`` (dt, integrator, skin, overlap_max_fraction, newton3,
-               energy_check_every); cases always run the serial kernels (one thread per worker)
+               energy_check_every, dynamics); cases always run the serial kernels (one thread
+               per worker)
 [protocol]     the fields of the protocol's settings dataclass (engine.TiltSettings for 'tilt',
                engine.CollapseSettings for 'collapse'; none for 'prepare'); a nested dataclass
                field (e.g. ``detector``) is a sub-table [protocol.detector]

@@ -160,6 +160,17 @@ def test_step_beyond_the_stability_limit():
     assert "stability limit of integrator 'euler' for k_g = 20" in msg
 
 
+def test_overdamped_dynamics_has_its_own_limit_and_refuses_coulomb_plates():
+    msg = one(BASE + '[model]\ndynamics = "overdamped"\ndt = 0.2\n')
+    assert msg.startswith("s.toml: model.dt = 0.2 — allowed: dt < 0.121")
+    assert "stability limit of the overdamped dynamics for k_g = 20" in msg
+    msg = one(BASE + '[model]\ndynamics = "overdamped"\nplate_friction = "coulomb"\n')
+    assert msg.startswith('s.toml: model.dynamics = "overdamped" — allowed: \'inertial\' here: '
+                          "plate_friction = 'coulomb' with dynamics = 'overdamped'")
+    assert one(BASE + '[model]\ndynamics = "brownian"\n') == (
+        's.toml: model.dynamics = "brownian" — allowed: one of "inertial", "overdamped"')
+
+
 def test_step_beyond_the_limit_for_some_cases_of_the_grid():
     msg = one(BASE + "[model]\ndt = 0.05\n[grid]\nk_g = [20.0, 200.0]\nseed = 3\n")
     assert msg.startswith("s.toml: model.dt = 0.05 — allowed: dt < 0.045")
