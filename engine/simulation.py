@@ -5,7 +5,6 @@ The run loop follows HOOMD-blue's contract, Numba-shaped (style §4.3); see ``Si
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ import numpy as np
 from . import kernels, neighbors
 from .errors import Unstable
 from .params import ContactParams, RunParams, as_kernel, check_dynamics
-from .stability import check_dt
+from .stability import check_dt, step_limit
 from .state import State
 
 
@@ -70,7 +69,8 @@ class Simulation:
         state: the system; it is changed in place.
         contact: the force law.
         run: step, integrator, skin, thread mode, blow-up bounds.
-        check_step: refuse a step beyond the stability limit (stability.check_dt).
+        check_step: refuse a step beyond the stability limit (stability.check_dt); without it
+            the limit is still computed (dt_limit, named in Unstable diagnoses).
 
     Attributes:
         gravity_rate: d theta/dt of gravity's direction [rad/time] (tilt protocols set it).
@@ -91,7 +91,9 @@ class Simulation:
         self.run_params = run or RunParams()
         check_dynamics(self.contact, self.run_params)
         self.overdamped = self.run_params.dynamics == "overdamped"
-        self.dt_limit = check_dt(self.contact, self.run_params) if check_step else math.inf
+        # without the check the limit is still computed (not enforced): diagnoses name it
+        self.dt_limit = (check_dt(self.contact, self.run_params) if check_step
+                         else step_limit(self.contact, self.run_params)[0])
         self.kp = as_kernel(self.contact, self.run_params)
         # the damping-only force pass of the overdamped velocity solve
         self._kp_damping = self.kp._replace(k_g=0.0, gravity=0.0)
