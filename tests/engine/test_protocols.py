@@ -112,6 +112,25 @@ def test_crystal_starts_slipping_near_the_pocket_angle(small_pile):
     assert res.tilt_element_steps == res.tilt_steps * small_pile.state.n_mobile
 
 
+@pytest.mark.parametrize(
+    ("aspect", "method", "n", "seed"),
+    [(1, "lattice", 40, 0), (2, "lattice", 60, 0), (1, "drop", 60, 1), (3, "drop", 60, 0)],
+)
+def test_quasi_static_slip_onset_is_the_same_for_two_step_sizes(aspect, method, n, seed):
+    """Quasi-static steps of 0.5° and 0.25°, each relaxed to rest: the slip onset (elements
+    still moving when a step's relaxation runs out, theta_moving) is the first step angle at or
+    above a threshold that does not depend on the path, so both runs land in
+    [theta*, theta* + 0.5°]: they agree within the coarser step. (The displacement detector's
+    theta_s does not: a block arrested by the walls reaches the threshold displacement at angles
+    that depend on the steps taken, by up to 2° here; see studies/convergence.toml.)"""
+    pk = prepare(Box(width=6.4, height=12.0), linear_nmer(aspect, 0.8),
+                 settings=PrepareSettings(method=method, n_elements=n), seed=seed)
+    coarse = tilt(pk, settings=TiltSettings(mode="steps", step=0.5, max_angle=60.0))
+    fine = tilt(pk, settings=TiltSettings(mode="steps", step=0.25, max_angle=60.0))
+    assert math.isfinite(coarse.theta_moving) and math.isfinite(fine.theta_moving)
+    assert abs(coarse.theta_moving - fine.theta_moving) <= 0.5
+
+
 def test_collapse_keeps_every_element_inside_the_box():
     box = Box(width=19.2, height=10.0, inner_width=4.8)
     settings = PrepareSettings(method="lattice", n_elements=40)
