@@ -55,7 +55,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
-from datetime import datetime
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -345,11 +345,37 @@ def table1_recorded(archive: Path, store: Path | None, workers: int = 2) -> dict
                   default=math.nan)
     return {"archive": str(archive), "store": str(store) if pids else None,
             "code_version": tasks["code_version"],
-            "started_utc": datetime.fromtimestamp(tasks["started"]).astimezone().isoformat(),
+            "started_utc": datetime.fromtimestamp(tasks["started"], UTC).isoformat(),
             "workers": workers, "wall_s": split["wall_s"], "split": split,
             "longest_case_with_preparation_s": longest,
             "ideal_wall_s": (split["preparation"] + split["protocol"] + split["analysis"])
-            / workers}
+            / workers,
+            "by_group": _by_group(archive)}
+
+
+def _by_group(archive: Path) -> dict[str, dict[str, float]]:
+    """Engine seconds summed over the seed axis, per 'aspect=A preparation=P' (when the
+    archive has those axes): preparation, protocol (tilt), analysis."""
+    import numpy as np
+    import xarray as xr
+
+    with xr.open_dataset(archive) as ds:
+        if not {"aspect", "preparation", "seed"} <= set(ds.dims):
+            return {}
+        proto = next((v for v in ds.data_vars if str(v).endswith("_wall_time")
+                      and not str(v).startswith("prep_")), None)
+        out = {}
+        for a in ds.aspect.values:
+            for p in ds.preparation.values:
+                c = ds.sel(aspect=a, preparation=p)
+                t = float(np.nansum(c[proto].values)) if proto else 0.0
+                out[f"aspect={a} preparation={p}"] = {
+                    "preparation": float(np.nansum(c.prep_wall_time.values)),
+                    "protocol": t,
+                    "analysis": float(np.nansum(c.run_time.values)) - t,
+                    "cases": int(c.sizes["seed"]),
+                }
+    return out
 
 
 def table1_retime(seeds: int, root: Path, cache_dir: Path, recorded: Path) -> dict[str, Any]:
