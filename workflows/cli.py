@@ -257,6 +257,19 @@ def cmd_ordering(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_convergence(args: argparse.Namespace) -> int:
+    from .archive import open_archive
+    from .convergence import convergence, format_convergence
+    from .query import select
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    chain = [int(x) for x in args.chain.split(",")]
+    for var in args.var or ["theta_s"]:
+        cells = convergence(ds, var, args.axis, chain, args.tol)
+        print(format_convergence(cells, ds, var, args.axis, args.tol))
+    return 0
+
+
 def cmd_robustness(args: argparse.Namespace) -> int:
     from . import robustness
     from .archive import open_archive
@@ -363,6 +376,18 @@ def build_parser() -> argparse.ArgumentParser:
     od.add_argument("--alpha", type=float, default=0.01, help="family-wise level per cell")
     od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     od.set_defaults(func=cmd_ordering)
+
+    cv = sub.add_parser("convergence",
+                        help="does a variable converge along a refinement axis? (paired seeds)")
+    cv.add_argument("archive")
+    cv.add_argument("--var", action="append", help="variable (default theta_s; repeatable)")
+    cv.add_argument("--axis", required=True, help="refinement axis, e.g. a zipped 'tilt' axis")
+    cv.add_argument("--chain", required=True,
+                    help="level indices along the axis, coarse to fine, e.g. 0,1,2,3")
+    cv.add_argument("--tol", type=float, required=True,
+                    help="largest |paired change| of the last pair that counts as converged")
+    cv.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    cv.set_defaults(func=cmd_convergence)
 
     rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
     rb.add_argument("archive")
