@@ -5,33 +5,54 @@ SPEC defaults in a lined 8 x 14 box (100 monomers; 50 dimers), plus the pressed 
 ``bench_common.pressed_patch`` (30 monomers at overlap 0.02, the loaded scene that set
 engine.stability.VERLET_SAFETY):
 
-1. Sweep. Step dt = multiple x critical_dt(contact, integrator) for multiples 0.25 ... 3, both
-   integrators, contacts k_g in 1 ... 1e4, gamma and gamma_s in 0 ... 100 (overdamped contacts
-   included: gamma = 100 at k_g = 1 or 20 has zeta >> 1). Each case first runs as a study would
+1. Sweep. Step dt = multiple x the computed limit of the scheme for multiples 0.25 ... 3, three
+   schemes (SCHEMES: the inertial integrators 'euler' and 'verlet', limit
+   ``critical_dt(contact, integrator)``, and the overdamped dynamics
+   ``RunParams(dynamics='overdamped')``, limit ``overdamped_critical_dt``; all three through
+   ``engine.stability.step_limit``), contacts k_g in 1 ... 1e4, gamma and gamma_s in 0 ... 100
+   (overdamped contacts included: gamma = 100 at k_g = 1 or 20 has zeta >> 1), plus
+   PLATE_CONTACTS (no plate drag, eta = 0; Coulomb plate friction), which the overdamped dynamics
+   must refuse with a ValueError (``params.check_dynamics``); their step is then a multiple of
+   the overdamped formula evaluated anyway. Each case first runs as a study would
    (``Simulation(check_step=True)``), then, when that was refused, once more with
-   ``check_step=False`` to see what the refused step would have done. Outcomes:
-   'refused' (StepTooLarge before any step), 'stable' (the fixed number of steps ran and every
+   ``check_step=False`` to see what the refused step would have done (a ValueError refusal is
+   refused again: it does not depend on the step check). Outcomes:
+   'refused' (StepTooLarge, or ValueError for parameters the dynamics cannot use, before any
+   step; ``reason`` tells which), 'stable' (the fixed number of steps ran and every
    position and velocity is finite), 'unstable_<reason>' (engine.Unstable with its reason and
    diagnosis), and two that must never happen: 'silent_nonfinite' (a recorder saw a non-finite
    value the engine did not stop on) and 'error' (any other exception). The cases go into an
    xarray Dataset (dimension ``case``), written with netCDF4 to a temporary archive and opened
    again, and the non-finite values in it are counted (``nonfinite_values_archived``: 0).
-2. Measured limit. Per integrator and loaded scene, the largest multiple of critical_dt at which
+2. Measured limit. Per scheme and loaded scene, the largest multiple of its computed limit at which
    the scene runs N steps (and at least T_REST time units) stably with ``check_step=False``: a
    scan of multiples, then bisection between the last stable and the first unstable scanned
    multiple; the measured limit is then the largest stable trial below the smallest unstable
    trial of all (stability is not monotone in dt near the edge). Reported beside the computed
-   limit (``critical_dt``) and, for 'verlet', the linear lattice limit (``linear_critical_dt``).
+   limit and the limit before its safety factor (``linear_limit``: for 'verlet' the linear
+   lattice limit ``linear_critical_dt``, for 'overdamped' the bound over all packings,
+   overdamped_critical_dt / OVERDAMPED_SAFETY; for 'euler' the computed limit itself).
    Between "comes to rest" and "blows up" lies a band of steps at which the scene neither blows
    up nor comes to rest (it chatters at speeds ~1e-3, bounded, so no engine check fires): the
    rest limit (fastest element below AT_REST_SPEED after the N steps) is bisected the same way.
 3. Long run. The settled 100-element piles run for 10^7 steps (``--quick``: 10^5) at the
-   default step, both integrators, with the engine's own checks on: the largest displacement of
-   any element from its start, the largest kinetic energy per element and the energy change.
+   default step (dt = 0.01), both integrators, with the engine's own checks on: the largest
+   displacement of any element from its start, the largest kinetic energy per element and the
+   energy change. The overdamped dynamics costs ~40 conjugate-gradient force passes per step, so
+   its long runs take OVERDAMPED_LONG_STEPS = 10^5 steps (``--quick``: 10^4).
 
 The energy-growth check of the engine compares the energy between checks; its default interval
 (2000 steps) would make the first check of a 2000-step run its reference, so the sweep and the
-bisection check every 500 steps (RunParams.energy_check_every; everything else default).
+bisection check every 500 steps (RunParams.energy_check_every; everything else default). The
+check runs at steps that are multiples of 500 of the state's step counter and its first
+evaluation only sets the reference: a run that does not span two such steps (any run shorter
+than 500 steps, some shorter than 1000) is never checked for energy growth, and growth within
+the first check interval of a run is not seen (a 5000-step case gets 9 or 10 comparisons, a
+1000-step ``--quick`` case 1 or 2). For the overdamped dynamics the checked "mechanical energy"
+includes 0.5 m v^2 of the solved velocities, which is not a decreasing quantity there (the
+elastic + gravitational energy is): an 'unstable_energy_growth' of an overdamped case is
+reported as such, with ``forced_potential_change`` (elastic + gravitational, end minus start)
+beside it.
 
 Usage: ``repose bench stability [--json] [--quick] [--out FILE] [--archive FILE]``.
 """
@@ -66,14 +87,24 @@ CONTACTS: tuple[tuple[float, float, float], ...] = (
 QUICK_CONTACTS: tuple[tuple[float, float, float], ...] = (
     (20.0, 2.4, 1.2), (1.0, 0.0, 0.0), (1e4, 100.0, 100.0), (20.0, 100.0, 0.0), (1e4, 0.0, 0.0),
 )
+# plate variants at the default contact: allowed for the inertial schemes, refused (ValueError)
+# by the overdamped dynamics
+PLATE_CONTACTS: tuple[dict[str, Any], ...] = (
+    {"k_g": 20.0, "gamma": 2.4, "gamma_s": 1.2, "eta": 0.0},
+    {"k_g": 20.0, "gamma": 2.4, "gamma_s": 1.2, "plate_friction": "coulomb"},
+)
+SCHEMES: tuple[str, ...] = ("euler", "verlet", "overdamped")
+OVERDAMPED_LONG_STEPS = 100_000
 OUTCOMES: tuple[str, ...] = (
     "stable", "refused", "unstable_nonfinite", "unstable_overlap", "unstable_energy_growth",
-    "silent_nonfinite", "error",
+    "unstable_noconverge", "silent_nonfinite", "error",
 )
 SWEEP_SCENES: tuple[str, ...] = ("mono_lattice", "dimer_lattice")
 LIMIT_SCENES: tuple[str, ...] = ("pressed_patch", "mono_lattice", "dimer_lattice",
                                  "pressed_patch_k50")
 SCAN: tuple[float, ...] = (0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0)
+# the overdamped limit is a bound over all packings x 0.5: a lattice scene may hold to 2x or more
+OVERDAMPED_SCAN: tuple[float, ...] = (*SCAN, 5.0, 6.0, 8.0)
 QUICK_SCAN: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 3.0)
 ENERGY_CHECK_EVERY = 500
 AT_REST_SPEED = 1e-8  # [length/time]: "came to rest" in the limit scan
@@ -92,6 +123,45 @@ def scene_state(name: str) -> tuple[Any, dict[str, float]]:
     if name == "pressed_patch_k50":
         return pressed_patch(spacing=0.795), {"k_g": 50.0}
     raise ValueError(f"scene = {name!r}; allowed: {SWEEP_SCENES + LIMIT_SCENES}")
+
+
+def run_params(scheme: str, dt: float, **kw: Any) -> Any:
+    """engine.RunParams of a scheme ('euler', 'verlet' or 'overdamped') at step dt."""
+    from engine import RunParams
+
+    if scheme == "overdamped":
+        return RunParams(dt=dt, dynamics="overdamped", **kw)
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme = {scheme!r}; allowed: {SCHEMES}")
+    return RunParams(dt=dt, integrator=scheme, **kw)
+
+
+def scheme_limits(contact: Any, scheme: str) -> tuple[float, float, str]:
+    """(computed limit, limit before the safety factor, refusal) of a scheme [time].
+
+    The computed limit is ``engine.stability.step_limit``; where the dynamics refuses the
+    contact (ValueError, e.g. overdamped with eta = 0 or Coulomb plate friction) the overdamped
+    formula is evaluated anyway (NaN if it has no value) and the refusal text is returned.
+    """
+    from engine.stability import (
+        OVERDAMPED_SAFETY,
+        linear_critical_dt,
+        overdamped_critical_dt,
+        step_limit,
+    )
+
+    refusal = ""
+    try:
+        limit, _ = step_limit(contact, run_params(scheme, 1.0))
+    except ValueError as e:
+        refusal = str(e)
+        try:
+            limit = overdamped_critical_dt(contact)
+        except ZeroDivisionError:
+            limit = math.nan
+    if scheme == "overdamped":
+        return limit, limit / OVERDAMPED_SAFETY, refusal
+    return limit, linear_critical_dt(contact, scheme), refusal
 
 
 class _SilentNonfinite(Exception):
@@ -130,33 +200,42 @@ class Watch:
             self.samples.append((float(s.time), disp, ke_el, ke))
 
 
-def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
+def run_one(state0: Any, contact: Any, scheme: str, dt: float, steps: int,
             check_step: bool) -> dict[str, Any]:
-    """Run ``steps`` steps of a copy of state0; return the outcome and what was seen.
+    """Run ``steps`` steps of a copy of state0 with a scheme (SCHEMES) at step dt; return the
+    outcome and what was seen.
 
     Returns:
         dict: outcome (one of OUTCOMES), steps_run, unstable_step (steps into the run at which
-        engine.Unstable was raised; -1 if none), reason and
+        engine.Unstable was raised; -1 if none), reason ('step_too_large' or
+        'invalid_parameters' when refused, the Unstable reason when unstable) and
         diagnosis (text, empty when stable), ke_max, ke_mean_max [mass length^2/time^2],
-        disp_max [length], max_overlap [length], final_max_speed [length/time].
+        disp_max [length], max_overlap [length], final_max_speed [length/time],
+        potential_change (elastic + gravitational energy at the end minus at the start
+        [mass length^2/time^2]; 0 when the end state is not finite).
     """
-    from engine import RunParams, Simulation, StepTooLarge, Unstable
+    from engine import Simulation, StepTooLarge, Unstable
 
     out: dict[str, Any] = {"outcome": "stable", "steps_run": 0, "unstable_step": -1,
                            "reason": "", "diagnosis": "", "ke_max": 0.0, "ke_mean_max": 0.0,
-                           "disp_max": 0.0, "max_overlap": 0.0, "final_max_speed": 0.0}
+                           "disp_max": 0.0, "max_overlap": 0.0, "final_max_speed": 0.0,
+                           "potential_change": 0.0}
     state = state0.copy()
     step0 = state.step
-    run = RunParams(dt=dt, integrator=integrator, energy_check_every=ENERGY_CHECK_EVERY)
     try:
+        run = run_params(scheme, dt, energy_check_every=ENERGY_CHECK_EVERY)
         sim = Simulation(state, contact, run, check_step=check_step)
     except StepTooLarge as e:
         out.update(outcome="refused", reason="step_too_large", diagnosis=str(e))
+        return out
+    except ValueError as e:  # parameters the dynamics cannot use (params.check_dynamics)
+        out.update(outcome="refused", reason="invalid_parameters", diagnosis=str(e))
         return out
     except Exception as e:  # a bug to report, not a result
         out.update(outcome="error", reason=type(e).__name__, diagnosis=str(e)[:300])
         return out
     watch = Watch(max(1, steps // 50), state.pos[: state.n_mobile], contact.mass)
+    e0 = sim.energies()
     try:
         sim.run(steps, recorders=[watch])
         s = sim.state
@@ -171,6 +250,10 @@ def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
         out.update(outcome="silent_nonfinite", reason="silent_nonfinite", diagnosis=str(e))
     except Exception as e:  # anything else is a bug to report, not a result
         out.update(outcome="error", reason=type(e).__name__, diagnosis=str(e)[:300])
+    if np.all(np.isfinite(state.pos)):
+        e1 = sim.energies()
+        out["potential_change"] = finite_or(
+            (e1.elastic + e1.gravitational) - (e0.elastic + e0.gravitational))
     out.update(steps_run=int(sim.counters.steps), ke_max=watch.ke_max,
                ke_mean_max=watch.ke_mean_max, disp_max=watch.disp_max,
                max_overlap=finite_or(sim.max_overlap, -1.0))
@@ -180,31 +263,32 @@ def run_one(state0: Any, contact: Any, integrator: str, dt: float, steps: int,
 # ----------------------------------------------------------------------------- sweep
 def sweep(quick: bool = False, steps: int | None = None,
           log: Callable[[str], None] = log_stderr) -> list[dict[str, Any]]:
-    """Part 1: every (scene, contact, integrator, multiple) case, checked then forced."""
-    from engine import INTEGRATORS, ContactParams, critical_dt
-    from engine.stability import linear_critical_dt
+    """Part 1: every (scene, contact, scheme, multiple) case, checked then forced."""
+    from engine import ContactParams
 
     steps = steps or (1000 if quick else 5000)
-    contacts = QUICK_CONTACTS if quick else CONTACTS
+    contacts = [dict(zip(("k_g", "gamma", "gamma_s"), c, strict=True))
+                for c in (QUICK_CONTACTS if quick else CONTACTS)] + list(PLATE_CONTACTS)
     multiples = QUICK_MULTIPLES if quick else MULTIPLES
     rows: list[dict[str, Any]] = []
     for scene in SWEEP_SCENES:
         state0, _ = scene_state(scene)
         t0 = time.perf_counter()
-        for (k_g, gamma, gamma_s), integrator, m in itertools.product(contacts, INTEGRATORS,
-                                                                      multiples):
-            contact = ContactParams(k_g=k_g, gamma=gamma, gamma_s=gamma_s)
-            limit = critical_dt(contact, integrator)
+        for over, scheme, m in itertools.product(contacts, SCHEMES, multiples):
+            contact = ContactParams(**over)
+            limit, linear, refusal = scheme_limits(contact, scheme)
             dt = m * limit
-            checked = run_one(state0, contact, integrator, dt, steps, check_step=True)
+            checked = run_one(state0, contact, scheme, dt, steps, check_step=True)
             forced = checked
             if checked["outcome"] == "refused":
-                forced = run_one(state0, contact, integrator, dt, steps, check_step=False)
-            row = {"scene": scene, "k_g": k_g, "gamma": gamma, "gamma_s": gamma_s,
-                   "integrator": integrator, "multiple": m, "dt": dt, "critical_dt": limit,
-                   "linear_limit": linear_critical_dt(contact, integrator),
+                forced = run_one(state0, contact, scheme, dt, steps, check_step=False)
+            row = {"scene": scene, "k_g": contact.k_g, "gamma": contact.gamma,
+                   "gamma_s": contact.gamma_s, "eta": contact.eta,
+                   "plate_friction": contact.plate_friction, "scheme": scheme, "multiple": m,
+                   "dt": dt, "critical_dt": limit, "linear_limit": linear,
                    "zeta_pair": _zeta(contact), "steps": steps,
-                   "checked_outcome": checked["outcome"],
+                   "dynamics_refused": bool(refusal),
+                   "checked_outcome": checked["outcome"], "checked_reason": checked["reason"],
                    "checked_diagnosis": checked["diagnosis"]}
             row.update({f"forced_{k}": v for k, v in forced.items()})
             rows.append(row)
@@ -220,25 +304,24 @@ def _zeta(contact: Any) -> float:
 
 
 # ----------------------------------------------------------------------------- limits
-def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, ...],
+def measured_limit(scene: str, scheme: str, steps: int, scan: tuple[float, ...],
                    bisections: int = 7, t_rest: float = T_REST) -> dict[str, Any]:
-    """Part 2: largest multiple of critical_dt at which ``scene`` runs ``steps`` steps stably
-    (and at least ``t_rest`` time units), and the largest at which it comes to rest.
+    """Part 2: largest multiple of the scheme's computed limit at which ``scene`` runs ``steps``
+    steps stably (and at least ``t_rest`` time units), and the largest at which it comes to rest.
 
     Scan ``scan`` (ascending), then bisect between the last stable multiple before the first
     unstable one and that one. Stable means outcome 'stable' with check_step=False.
     """
-    from engine import ContactParams, critical_dt
-    from engine.stability import linear_critical_dt
+    from engine import ContactParams
 
     state0, over = scene_state(scene)
     contact = ContactParams(**over)
-    limit = critical_dt(contact, integrator)
+    limit, linear, _ = scheme_limits(contact, scheme)
     points: list[dict[str, Any]] = []
 
     def trial(m: float) -> tuple[bool, bool]:
         n = max(steps, math.ceil(t_rest / (m * limit)))
-        r = run_one(state0, contact, integrator, m * limit, n, check_step=False)
+        r = run_one(state0, contact, scheme, m * limit, n, check_step=False)
         ok = r["outcome"] == "stable"
         rest = bool(ok and r["final_max_speed"] < AT_REST_SPEED)
         points.append({"multiple": m, "outcome": r["outcome"], "at_rest": rest,
@@ -256,8 +339,8 @@ def measured_limit(scene: str, integrator: str, steps: int, scan: tuple[float, .
     safe = max((p["multiple"] for p in points if p["outcome"] == "stable"
                 and p["multiple"] < bad), default=0.0)
     return {
-        "scene": scene, "integrator": integrator, "contact": contact.as_dict(), "steps": steps,
-        "computed_limit": limit, "linear_limit": linear_critical_dt(contact, integrator),
+        "scene": scene, "scheme": scheme, "contact": contact.as_dict(), "steps": steps,
+        "computed_limit": limit, "linear_limit": linear,
         "measured_multiple": safe, "first_unstable_multiple": bad if math.isfinite(bad) else None,
         "measured_limit": safe * limit, "scan_multiple": lo,
         "scan_first_unstable_multiple": hi if math.isfinite(hi) else None,
@@ -287,14 +370,14 @@ def _bisect(results: list[tuple[float, bool, bool]], k: int,
 
 
 # ----------------------------------------------------------------------------- long run
-def long_run(scene: str, integrator: str, steps: int, samples: int = 1000) -> dict[str, Any]:
+def long_run(scene: str, scheme: str, steps: int, samples: int = 1000) -> dict[str, Any]:
     """Part 3: a settled pile at the default step for ``steps`` steps, engine checks on."""
     from engine import ContactParams, RunParams, Simulation, Unstable
 
     state0, _ = scene_state(scene)
     state = state0.copy()
     contact = ContactParams()
-    sim = Simulation(state, contact, RunParams(integrator=integrator))
+    sim = Simulation(state, contact, run_params(scheme, RunParams().dt))
     watch = Watch(max(1, steps // samples), state.pos[: state.n_mobile], contact.mass)
     watch.keep = True
     e0 = sim.energies().total
@@ -314,7 +397,7 @@ def long_run(scene: str, integrator: str, steps: int, samples: int = 1000) -> di
     n = smp.shape[0]
     tenth = smp[max(0, n // 10 - 1), 1] if n else 0.0
     return {
-        "scene": scene, "integrator": integrator, "dt": sim.run_params.dt,
+        "scene": scene, "scheme": scheme, "dt": sim.run_params.dt,
         "steps": int(sim.counters.steps), "n_mobile": state.n_mobile, "outcome": outcome,
         "diagnosis": diagnosis,
         "max_displacement": watch.disp_max,
@@ -325,6 +408,7 @@ def long_run(scene: str, integrator: str, steps: int, samples: int = 1000) -> di
         "final_max_speed": sim.max_speed(),
         "energy_start": e0, "energy_end": e1, "energy_change": e1 - e0,
         "rebuilds": int(sim.counters.rebuilds),
+        "cg_iterations_per_step": sim.counters.cg_iterations / max(1, sim.counters.steps),
         "cpu_s": cpu, "wall_s": wall,
         "element_steps_per_cpu_s": sim.counters.element_steps / cpu if cpu > 0 else 0.0,
         "samples": smp,
@@ -340,10 +424,12 @@ def build_dataset(rows: list[dict[str, Any]], limits: list[dict[str, Any]],
     ds = xr.Dataset(attrs={"title": "repose bench stability",
                            "outcomes": " ".join(OUTCOMES)})
     units = {"k_g": "1/time^2", "gamma": "1/time", "gamma_s": "1/time", "multiple": "1",
-             "dt": "time", "critical_dt": "time", "linear_limit": "time", "zeta_pair": "1",
+             "eta": "1/time", "dt": "time", "critical_dt": "time", "linear_limit": "time",
+             "zeta_pair": "1",
              "forced_ke_max": "mass length^2/time^2", "forced_ke_mean_max": "mass length^2/time^2",
              "forced_disp_max": "length", "forced_max_overlap": "length",
-             "forced_final_max_speed": "length/time"}
+             "forced_final_max_speed": "length/time",
+             "forced_potential_change": "mass length^2/time^2"}
     if rows:
         for key in rows[0]:
             vals = [r[key] for r in rows]
@@ -356,10 +442,10 @@ def build_dataset(rows: list[dict[str, Any]], limits: list[dict[str, Any]],
                 ds[key] = ("case", np.array(vals, dtype=object), attrs)
             else:
                 ds[key] = ("case", np.asarray(vals), attrs)
-    trials = [(lim["scene"], lim["integrator"], p) for lim in limits for p in lim["points"]]
+    trials = [(lim["scene"], lim["scheme"], p) for lim in limits for p in lim["points"]]
     if trials:
         ds["trial_scene"] = ("trial", np.array([t[0] for t in trials], dtype=object))
-        ds["trial_integrator"] = ("trial", np.array([t[1] for t in trials], dtype=object))
+        ds["trial_scheme"] = ("trial", np.array([t[1] for t in trials], dtype=object))
         ds["trial_multiple"] = ("trial", np.array([t[2]["multiple"] for t in trials]))
         ds["trial_outcome"] = ("trial", np.array([OUTCOMES.index(t[2]["outcome"])
                                                   for t in trials], dtype=np.int32),
@@ -370,7 +456,7 @@ def build_dataset(rows: list[dict[str, Any]], limits: list[dict[str, Any]],
         smp = lr["samples"]
         dim = f"sample_{k}"
         ds[f"long_{k}_time"] = (dim, smp[:, 0], {"units": "time",
-                                                 "long_name": f"{lr['scene']} {lr['integrator']}"})
+                                                 "long_name": f"{lr['scene']} {lr['scheme']}"})
         ds[f"long_{k}_max_displacement"] = (dim, smp[:, 1], {"units": "length"})
         ds[f"long_{k}_max_ke_element"] = (dim, smp[:, 2], {"units": "mass length^2/time^2"})
         ds[f"long_{k}_mean_ke"] = (dim, smp[:, 3], {"units": "mass length^2/time^2"})
@@ -410,8 +496,6 @@ def bench_stability(quick: bool = False, long_steps: int | None = None,
                     archive: str | None = None,
                     log: Callable[[str], None] = log_stderr) -> dict[str, Any]:
     """Run the three parts; return every figure as a JSON-ready dict (module docstring)."""
-    from engine import INTEGRATORS
-
     res: dict[str, Any] = {"command": "repose bench stability" + (" --quick" if quick else ""),
                            **provenance()}
     t0 = time.perf_counter()
@@ -421,32 +505,41 @@ def bench_stability(quick: bool = False, long_steps: int | None = None,
         counts[r["forced_outcome"]] += 1
     res["sweep"] = {
         "cases": len(rows), "steps_per_case": rows[0]["steps"] if rows else 0,
-        "scenes": list(SWEEP_SCENES),
+        "scenes": list(SWEEP_SCENES), "schemes": list(SCHEMES),
         "contacts_k_g_gamma_gamma_s": [list(c) for c in (QUICK_CONTACTS if quick else CONTACTS)],
+        "plate_contacts": list(PLATE_CONTACTS),
         "multiples": list(QUICK_MULTIPLES if quick else MULTIPLES),
         "checked_outcomes": _count(rows, "checked_outcome"),
         "final_outcomes": counts,
-        "by_integrator_multiple": _by_integrator_multiple(rows),
+        "by_scheme": {sc: _count([r for r in rows if r["scheme"] == sc], "forced_outcome")
+                      for sc in SCHEMES},
+        "refusals": _refusals(rows),
+        "by_scheme_multiple": _by_scheme_multiple(rows),
         "refused_but_stable": _refused_stable(rows),
         "unstable_below_limit": [_brief(r) for r in rows
-                                 if r["multiple"] < 1.0 and r["forced_outcome"] != "stable"],
+                                 if r["multiple"] < 1.0 and not r["dynamics_refused"]
+                                 and r["forced_outcome"] != "stable"],
+        "unstable_below_limit_by_scheme": {
+            sc: _count([r for r in rows if r["scheme"] == sc and r["multiple"] < 1.0
+                        and not r["dynamics_refused"] and r["forced_outcome"] != "stable"],
+                       "forced_outcome") for sc in SCHEMES},
         "examples": _examples(rows),
     }
     steps_b = 3000 if quick else 20_000
-    scan = QUICK_SCAN if quick else SCAN
     limits = []
     scenes = ("pressed_patch", "mono_lattice") if quick else LIMIT_SCENES
-    for integrator in INTEGRATORS:
+    for scheme in SCHEMES:
+        scan = QUICK_SCAN if quick else (OVERDAMPED_SCAN if scheme == "overdamped" else SCAN)
         for scene in scenes:
-            lim = measured_limit(scene, integrator, steps_b, scan, bisections=3 if quick else 7,
+            lim = measured_limit(scene, scheme, steps_b, scan, bisections=3 if quick else 7,
                                  t_rest=200.0 if quick else T_REST)
             limits.append(lim)
-            log(f"limit {integrator} {scene}: measured {lim['measured_multiple']:.3f} x "
-                f"critical_dt = {lim['measured_limit']:.4g} (computed {lim['computed_limit']:.4g},"
-                f" linear {lim['linear_limit']:.4g})")
+            log(f"limit {scheme} {scene}: measured {lim['measured_multiple']:.3f} x "
+                f"computed = {lim['measured_limit']:.4g} (computed {lim['computed_limit']:.4g},"
+                f" before safety factor {lim['linear_limit']:.4g})")
     res["limits"] = {}
-    for integrator in INTEGRATORS:
-        mine = [lim for lim in limits if lim["integrator"] == integrator]
+    for scheme in SCHEMES:
+        mine = [lim for lim in limits if lim["scheme"] == scheme]
         default = [lim for lim in mine if lim["contact"]["k_g"] == 20.0]
         worst = min(default, key=lambda lim: lim["measured_limit"])
         resting = min(default, key=lambda lim: lim["rest_limit"])
@@ -459,21 +552,22 @@ def bench_stability(quick: bool = False, long_steps: int | None = None,
                  "limiting_scene": worst["scene"], "steps": steps_b,
                  "per_scene": {lim["scene"]: {k: v for k, v in lim.items() if k != "contact"}
                                for lim in mine}}
-        if integrator == "verlet":
+        if scheme != "euler":
             entry["linear_limit"] = worst["linear_limit"]
             entry["measured_over_linear"] = worst["measured_limit"] / worst["linear_limit"]
-        res["limits"][integrator] = entry
+        res["limits"][scheme] = entry
     n_long = long_steps or (100_000 if quick else 10_000_000)
+    n_long_od = min(n_long, OVERDAMPED_LONG_STEPS // 10 if quick else OVERDAMPED_LONG_STEPS)
     longs = []
-    for integrator in INTEGRATORS:
+    for scheme in SCHEMES:
         for scene in ("mono_lattice", "dimer_lattice"):
-            lr = long_run(scene, integrator, n_long)
+            lr = long_run(scene, scheme, n_long_od if scheme == "overdamped" else n_long)
             longs.append(lr)
-            log(f"long run {scene} {integrator}: {lr['steps']} steps, {lr['outcome']}, max disp "
+            log(f"long run {scene} {scheme}: {lr['steps']} steps, {lr['outcome']}, max disp "
                 f"{lr['max_displacement']:.3g}, max KE/element {lr['max_ke_per_element']:.3g}, "
                 f"{lr['cpu_s']:.1f} s CPU")
-    res["long_run"] = {f"{lr['scene']}_{lr['integrator']}": {k: v for k, v in lr.items()
-                                                             if k != "samples"} for lr in longs}
+    res["long_run"] = {f"{lr['scene']}_{lr['scheme']}": {k: v for k, v in lr.items()
+                                                         if k != "samples"} for lr in longs}
     ds = build_dataset(rows, limits, longs)
     nonfinite, names, path = archive_roundtrip(ds, Path(archive) if archive else None)
     if not archive:
@@ -492,28 +586,44 @@ def _count(rows: list[dict[str, Any]], key: str) -> dict[str, int]:
     return {k: v for k, v in out.items() if v}
 
 
-def _by_integrator_multiple(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, int]]]:
+def _refusals(rows: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Refused cases per scheme and reason (checked run; forced run in brackets of the key)."""
+    out: dict[str, dict[str, int]] = {}
+    for r in rows:
+        if r["checked_outcome"] == "refused":
+            key = f"{r['checked_reason']} (forced: {r['forced_outcome']})"
+            d = out.setdefault(r["scheme"], {})
+            d[key] = d.get(key, 0) + 1
+    return out
+
+
+def _by_scheme_multiple(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, int]]]:
+    """Outcome counts per scheme and multiple; 'refused/<forced outcome>' for refused cases,
+    'invalid/refused' for the contacts the dynamics refuses (ValueError)."""
     out: dict[str, dict[str, dict[str, int]]] = {}
     for r in rows:
-        d = out.setdefault(r["integrator"], {}).setdefault(f"{r['multiple']:g}", {})
+        d = out.setdefault(r["scheme"], {}).setdefault(f"{r['multiple']:g}", {})
         key = r["forced_outcome"]
-        if r["checked_outcome"] == "refused":
+        if r["checked_reason"] == "invalid_parameters":
+            key = f"invalid/{key}"
+        elif r["checked_outcome"] == "refused":
             key = f"refused/{key}"
         d[key] = d.get(key, 0) + 1
     return out
 
 
 def _brief(r: dict[str, Any]) -> dict[str, Any]:
-    return {k: r[k] for k in ("scene", "integrator", "k_g", "gamma", "gamma_s", "multiple",
+    return {k: r[k] for k in ("scene", "scheme", "k_g", "gamma", "gamma_s", "eta",
+                              "plate_friction", "multiple",
                               "dt", "checked_outcome", "forced_outcome", "forced_unstable_step",
-                              "forced_diagnosis")}
+                              "forced_potential_change", "forced_diagnosis")}
 
 
 def _refused_stable(rows: list[dict[str, Any]]) -> dict[str, int]:
     out: dict[str, int] = {}
     for r in rows:
         if r["checked_outcome"] == "refused" and r["forced_outcome"] == "stable":
-            key = f"{r['integrator']} x{r['multiple']:g}"
+            key = f"{r['scheme']} x{r['multiple']:g}"
             out[key] = out.get(key, 0) + 1
     return out
 
@@ -522,7 +632,7 @@ def _examples(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """One case per final outcome, with its diagnosis."""
     out: dict[str, dict[str, Any]] = {}
     for r in rows:
-        key = f"{r['checked_outcome']}/{r['forced_outcome']}"
+        key = f"{r['scheme']}: {r['checked_outcome']}/{r['forced_outcome']}"
         if key not in out:
             out[key] = _brief(r) | {"checked_diagnosis": r["checked_diagnosis"]}
     return out
@@ -536,13 +646,13 @@ def format_report(res: dict[str, Any]) -> str:
              "", f"sweep: {sw['cases']} cases x {sw['steps_per_case']} steps; final outcomes: "
              + ", ".join(f"{k} {v}" for k, v in sw["final_outcomes"].items() if v),
              f"non-finite values in the re-opened archive: {res['nonfinite_values_archived']}",
-             "", "| integrator | multiple of critical_dt | outcomes (checked run / forced run) |",
+             "", "| scheme | multiple of computed limit | outcomes (checked run / forced run) |",
              "|---|---|---|"]
-    for integ, d in sw["by_integrator_multiple"].items():
+    for integ, d in sw["by_scheme_multiple"].items():
         for m, c in d.items():
             lines.append(f"| {integ} | {m} | " + ", ".join(f"{k} {v}" for k, v in
                                                           sorted(c.items())) + " |")
-    lines += ["", "| integrator | scene | computed critical_dt | linear limit | measured limit "
+    lines += ["", "| scheme | scene | computed limit | before safety factor | measured limit "
               "| measured/computed | first unstable multiple | comes to rest below (multiple) |",
               "|---|---|---|---|---|---|---|---|"]
     for integ, e in res["limits"].items():
@@ -554,11 +664,13 @@ def format_report(res: dict[str, Any]) -> str:
                 f"| {lim['measured_limit']:.4g} | {lim['measured_multiple']:.3f} | "
                 f"{'-' if fu is None else f'{fu:.3f}'} | {rest:.3f} |")
     lines += ["", "| long run | steps | outcome | max displacement | max KE per element "
-              "| energy change | M el-steps/CPU-s |", "|---|---|---|---|---|---|---|"]
+              "| energy change | M el-steps/CPU-s | CG passes/step |",
+              "|---|---|---|---|---|---|---|---|"]
     for key, lr in res["long_run"].items():
         lines.append(f"| {key} | {lr['steps']:.3g} | {lr['outcome']} | "
                      f"{lr['max_displacement']:.3g} | {lr['max_ke_per_element']:.3g} | "
-                     f"{lr['energy_change']:.3g} | {lr['element_steps_per_cpu_s'] / 1e6:.1f} |")
+                     f"{lr['energy_change']:.3g} | {lr['element_steps_per_cpu_s'] / 1e6:.1f} | "
+                     f"{lr['cg_iterations_per_step']:.1f} |")
     return "\n".join(lines)
 
 
@@ -586,7 +698,8 @@ def add_stability_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a few contacts and multiples, 10^5-step "
                    "long run (a minute)")
     p.add_argument("--long-steps", type=int, default=None,
-                   help="steps of the long run (default 10^7, --quick 10^5)")
+                   help="steps of the inertial long runs (default 10^7, --quick 10^5); the "
+                   "overdamped ones take at most 10^5 (--quick 10^4)")
     p.add_argument("--archive", default=None, help="keep the netCDF archive at this path")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
     p.set_defaults(func=main_stability)
