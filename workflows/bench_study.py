@@ -38,7 +38,7 @@ shared machine a run under load is not an efficiency measurement (``machine_idle
 before every run).
 
 Usage: ``repose bench study [--json] [--quick] [--reps N] [--out FILE] [--study S --set K=V]
-[--no-cold] [--table1-seeds N] [--wait-idle SECONDS]``.
+[--no-cold] [--table1-seeds N] [--table1-only] [--wait-idle SECONDS]``.
 """
 
 from __future__ import annotations
@@ -378,7 +378,7 @@ def _by_group(archive: Path) -> dict[str, dict[str, float]]:
     return out
 
 
-def table1_retime(seeds: int, root: Path, cache_dir: Path, recorded: Path) -> dict[str, Any]:
+def table1_retime(seeds: int, root: Path, cache_dir: Path | None, recorded: Path) -> dict[str, Any]:
     """Table I with ``seeds`` seeds on 2 workers now, beside the recorded times of those cases
     (matched by grid point: aspect, preparation, seed)."""
     import xarray as xr
@@ -395,11 +395,53 @@ def table1_retime(seeds: int, root: Path, cache_dir: Path, recorded: Path) -> di
 
 
 # ----------------------------------------------------------------------------- driver
+def _timed_runs(study: Path, overrides: Sequence[str], reps: int, cold: bool, tmp: Path,
+                warm_cache: Path | None, runs: dict[str, list[dict[str, Any]]], log: Any) -> None:
+    """The interleaved timed runs: 1 and 2 workers warm, 2 workers cold (order reversed on odd
+    repeats); appended to ``runs``."""
+    plan = [("w1", 1, False), ("w2", 2, False)] + ([("cold_w2", 2, True)] if cold else [])
+    for rep in range(reps):
+        order = plan if rep % 2 == 0 else plan[::-1]
+        for key, n, is_cold in order:
+            cache = tmp / f"numba-cold-{rep}" if is_cold else warm_cache
+            label = f"{key}_rep{rep}"
+            log(f"{label}: repose run {study} --workers {n} "
+                f"({'empty' if is_cold else 'warm'} Numba cache), load {load_average()[0]:.2f}")
+            r = timed_run(study, overrides, n, tmp / label, cache, label)
+            log(f"{label}: {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU")
+            runs[key].append(r)
+            if is_cold and cache is not None:
+                shutil.rmtree(cache, ignore_errors=True)
+
+
+def _parallel_figures(runs: dict[str, list[dict[str, Any]]], cw: dict[str, Any]
+                      ) -> dict[str, Any]:
+    """'parallel' (speed-up, efficiency, splits) from the runs; fills the cold/warm dict."""
+    t1, t2 = _summary(runs["w1"]), _summary(runs["w2"])
+    parallel = {
+        "t1_s": t1["wall_s"], "t2_s": t2["wall_s"], "speedup": t1["wall_s"] / t2["wall_s"],
+        "efficiency": t1["wall_s"] / (2.0 * t2["wall_s"]),
+        "cases": runs["w1"][0]["cases"],
+        "split_w1": _median_split(runs["w1"]), "split_w2": _median_split(runs["w2"]),
+        "utilisation_during_tasks_w2": median(
+            [r["split"].get("utilisation_during_tasks", math.nan) for r in runs["w2"]]),
+    }
+    cw.update(warm_s=t2["wall_s"], parent_warm_up_warm_s=median(
+        [r["split"].get("numba_warm_s", math.nan) for r in runs["w2"]]))
+    if runs["cold_w2"]:
+        c = _summary(runs["cold_w2"])
+        cw.update(cold_s=c["wall_s"], cold_minus_warm_s=c["wall_s"] - t2["wall_s"],
+                  parent_warm_up_cold_s=median([r["split"].get("numba_warm_s", math.nan)
+                                                for r in runs["cold_w2"]]))
+    return {"parallel": parallel}
+
+
 def bench_study(quick: bool = False, reps: int | None = None, study: str | Path | None = None,
                 overrides: Sequence[str] | None = None, cold: bool | None = None,
                 table1_seeds: int = 0, table1_archive: Path = TABLE1_ARCHIVE,
                 table1_store: Path | None = TABLE1_STORE, wait_idle: float = 0.0,
-                workdir: str | Path | None = None, log: Any = log_stderr) -> dict[str, Any]:
+                workdir: str | Path | None = None, table1_only: bool = False,
+                log: Any = log_stderr) -> dict[str, Any]:
     """Run the study benchmark (see the module docstring); return one JSON-able dict.
 
     Args:
@@ -411,6 +453,7 @@ def bench_study(quick: bool = False, reps: int | None = None, study: str | Path 
         table1_archive, table1_store: the recorded Table I run.
         wait_idle: wait up to this many seconds for a quiet machine before the timed runs.
         workdir: where the fresh run directories go (default a temporary directory, removed).
+        table1_only: no study runs: the compile probe and the recorded Table I split only.
     """
     reps = reps or 1
     cold = (not quick) if cold is None else cold
@@ -428,43 +471,17 @@ def bench_study(quick: bool = False, reps: int | None = None, study: str | Path 
     try:
         # quick: the cache this environment uses (tests keep it warm); full: a private one,
         # filled by the probe, so that no one else's edit of engine/ recompiles mid-benchmark
-        warm_cache = None if quick else tmp / "numba-warm"
+        warm_cache = None if quick and not table1_only else tmp / "numba-warm"
         log("compile probe: engine.warm_up() in a fresh process"
-            + ("" if quick else " with an empty Numba cache, then with it present"))
+            + ("" if warm_cache is None else " with an empty Numba cache, then with it present"))
         res["compile_probe"] = compile_probe(warm_cache)
+        cw: dict[str, Any] = {
+            "per_process_compile_s": res["compile_probe"].get("compile_s", math.nan),
+            "per_process_cache_load_s": res["compile_probe"]["load_s"]}
         runs: dict[str, list[dict[str, Any]]] = {"w1": [], "w2": [], "cold_w2": []}
-        plan = [("w1", 1, False), ("w2", 2, False)] + ([("cold_w2", 2, True)] if cold else [])
-        for rep in range(reps):
-            order = plan if rep % 2 == 0 else plan[::-1]
-            for key, n, is_cold in order:
-                cache = tmp / f"numba-cold-{rep}" if is_cold else warm_cache
-                label = f"{key}_rep{rep}"
-                log(f"{label}: repose run {study} --workers {n} "
-                    f"({'empty' if is_cold else 'warm'} Numba cache), load {load_average()[0]:.2f}")
-                r = timed_run(study, overrides, n, tmp / label, cache, label)
-                log(f"{label}: {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU")
-                runs[key].append(r)
-                if is_cold:
-                    shutil.rmtree(cache, ignore_errors=True)
-        t1, t2 = _summary(runs["w1"]), _summary(runs["w2"])
-        res["parallel"] = {
-            "t1_s": t1["wall_s"], "t2_s": t2["wall_s"], "speedup": t1["wall_s"] / t2["wall_s"],
-            "efficiency": t1["wall_s"] / (2.0 * t2["wall_s"]),
-            "cases": runs["w1"][0]["cases"],
-            "split_w1": _median_split(runs["w1"]), "split_w2": _median_split(runs["w2"]),
-            "utilisation_during_tasks_w2": median(
-                [r["split"].get("utilisation_during_tasks", math.nan) for r in runs["w2"]]),
-        }
-        cw: dict[str, Any] = {"warm_s": t2["wall_s"], "per_process_compile_s":
-                              res["compile_probe"].get("compile_s", math.nan),
-                              "per_process_cache_load_s": res["compile_probe"]["load_s"],
-                              "parent_warm_up_warm_s": median(
-                                  [r["split"].get("numba_warm_s", math.nan) for r in runs["w2"]])}
-        if runs["cold_w2"]:
-            c = _summary(runs["cold_w2"])
-            cw.update(cold_s=c["wall_s"], cold_minus_warm_s=c["wall_s"] - t2["wall_s"],
-                      parent_warm_up_cold_s=median([r["split"].get("numba_warm_s", math.nan)
-                                                    for r in runs["cold_w2"]]))
+        if not table1_only:
+            _timed_runs(study, overrides, reps, cold, tmp, warm_cache, runs, log)
+            res.update(_parallel_figures(runs, cw))
         res["cold_warm"] = cw
         if table1_archive is not None and Path(table1_archive).exists():
             t1rec = table1_recorded(Path(table1_archive), table1_store)
@@ -481,8 +498,11 @@ def bench_study(quick: bool = False, reps: int | None = None, study: str | Path 
                                                  warm_cache, Path(table1_archive))
             res["table1"] = t1rec
         res["runs"] = [r for key in ("w1", "w2", "cold_w2") for r in runs[key]]
-        res["machine_idle"] = all(r["load_before"][0] < IDLE_LOAD for r in res["runs"])
-        res["load_average_max_before_runs"] = max(r["load_before"][0] for r in res["runs"])
+        timed = res["runs"] + ([res["table1"]["retimed"]] if "retimed" in res.get("table1", {})
+                               else [])
+        before = [r["load_before"][0] for r in timed] or [load_average()[0]]
+        res["machine_idle"] = all(x < IDLE_LOAD for x in before)
+        res["load_average_max_before_runs"] = max(before)
     finally:
         if workdir is None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -502,17 +522,19 @@ def _split_line(s: dict[str, Any]) -> str:
 
 def format_report(res: dict[str, Any]) -> str:
     """A short text report of a bench_study result."""
-    p, cw = res["parallel"], res["cold_warm"]
-    w = res["workload"]
-    lines = [f"workload: {w['study']} {' '.join(w['overrides'])} ({p['cases']} cases), "
-             f"medians of {w['reps']} run(s); machine idle before every run: "
-             f"{res['machine_idle']} (max 1-min load {res['load_average_max_before_runs']:.2f})",
-             f"1 worker {p['t1_s']:.1f} s, 2 workers {p['t2_s']:.1f} s: speed-up "
-             f"{p['speedup']:.2f}, efficiency {p['efficiency']:.2f} (utilisation of 2 workers "
-             f"while tasks ran {p['utilisation_during_tasks_w2']:.2f})"]
-    for key in ("split_w1", "split_w2"):
-        s = p[key]
-        lines.append(f"  {key} [core-s]: " + ", ".join(f"{k} {v:.1f}" for k, v in s.items()))
+    cw, w = res["cold_warm"], res["workload"]
+    lines = [f"machine idle before every run: {res['machine_idle']} (max 1-min load "
+             f"{res['load_average_max_before_runs']:.2f})"]
+    p = res.get("parallel")
+    if p:
+        lines += [f"workload: {w['study']} {' '.join(w['overrides'])} ({p['cases']} cases), "
+                  f"medians of {w['reps']} run(s)",
+                  f"1 worker {p['t1_s']:.1f} s, 2 workers {p['t2_s']:.1f} s: speed-up "
+                  f"{p['speedup']:.2f}, efficiency {p['efficiency']:.2f} (utilisation of 2 "
+                  f"workers while tasks ran {_num(p['utilisation_during_tasks_w2'], 2)})"]
+        for key in ("split_w1", "split_w2"):
+            lines.append(f"  {key} [core-s]: "
+                         + ", ".join(f"{k} {v:.1f}" for k, v in p[key].items()))
     lines.append(f"compile per process {_num(cw['per_process_compile_s'])} s (cache load "
                  f"{_num(cw['per_process_cache_load_s'])} s)")
     if "cold_s" in cw:
@@ -551,6 +573,8 @@ def add_study_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="also run the study with an empty Numba cache (default: not --quick)")
     p.add_argument("--table1-seeds", type=int, default=0, metavar="N",
                    help="also re-time Table I with N seeds on 2 workers (N=1: 6 cases)")
+    p.add_argument("--table1-only", action="store_true",
+                   help="no study runs: the compile probe and the recorded Table I split")
     p.add_argument("--wait-idle", type=float, default=0.0, metavar="SECONDS",
                    help="wait up to this long for a 1-min load < 0.5 before the timed runs")
     p.set_defaults(func=main_study)
@@ -571,6 +595,8 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--cold" if args.cold else "--no-cold")
     if args.table1_seeds:
         parts.append(f"--table1-seeds {args.table1_seeds}")
+    if args.table1_only:
+        parts.append("--table1-only")
     if args.wait_idle:
         parts.append(f"--wait-idle {args.wait_idle:g}")
     if args.out:
@@ -583,7 +609,8 @@ def main_study(args: argparse.Namespace) -> int:
     from .bench_accuracy import _jsonable
 
     res = _jsonable(bench_study(args.quick, args.reps, args.study, args.overrides, args.cold,
-                                args.table1_seeds, wait_idle=args.wait_idle))
+                                args.table1_seeds, wait_idle=args.wait_idle,
+                                table1_only=args.table1_only))
     res["command"] = _command(args)
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1) + "\n")

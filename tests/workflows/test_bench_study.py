@@ -77,5 +77,10 @@ def test_report_and_cli_wiring(quick):
     res, _work = quick
     text = bs.format_report(_jsonable(res) | {"table1": None})
     assert "speed-up" in text and "efficiency" in text
+    table1_only = {k: v for k, v in _jsonable(res).items() if k != "parallel"}
+    assert "Table I" in bs.format_report(table1_only)
     args = build_parser().parse_args(["bench", "study", "--quick", "--json"])
     assert args.func is bs.main_study and args.quick and args.json
+    args = build_parser().parse_args(["bench", "study", "--table1-only", "--no-cold"])
+    assert args.table1_only and args.cold is False
+    assert bs._command(args) == "repose bench study --no-cold --table1-only"
