@@ -33,3 +33,26 @@ if [ -f runs/smooth_floor.nc ]; then
   cp runs/smooth_floor.nc $R/smooth_floor.nc
   repose query runs/smooth_floor.nc --mean-over seed slope_deg at_rest > $R/smooth_floor.txt
 fi
+if [ -f runs/convergence.nc ]; then
+  cp runs/convergence.nc $R/convergence.nc
+  { repose convergence runs/convergence.nc --axis tilt --chain 0,1,2,3 --tol 0.5 \
+      --var theta_s --var theta_moving --var theta_onset --var theta_cumulative
+    echo; echo "# relaxation cap: 0.25 degree steps, relax_max 500 -> 2000"
+    repose convergence runs/convergence.nc --axis tilt --chain 2,4 --tol 0.5 \
+      --var theta_s --var theta_moving
+    echo; echo "# ramps: 1e-2 -> 3e-3 -> 1e-3 degree per time unit, then the finest steps"
+    repose convergence runs/convergence.nc --axis tilt --chain 5,6,7,3 --tol 0.5 \
+      --var theta_s --var theta_moving --var theta_onset --var theta_cumulative
+  } > $R/convergence.txt
+fi
+if [ -f runs/overdamped.nc ]; then
+  cp runs/overdamped.nc $R/overdamped.nc
+  repose query runs/overdamped.nc --mean-over seed theta_s theta_moving p_d p_d_bulk > $R/overdamped.txt
+  repose ordering runs/overdamped.nc --var theta_s --axis aspect > $R/overdamped_ordering.txt
+fi
+if [ -f runs/mixed.nc ]; then
+  cp runs/mixed.nc $R/mixed.nc
+  repose query runs/mixed.nc --mean-over seed theta_s theta_moving p_d p_d_bulk > $R/mixed.txt
+  { repose ordering runs/mixed.nc --var theta_s --axis shape
+    repose ordering runs/mixed.nc --var theta_moving --axis shape; } > $R/mixed_ordering.txt
+fi
