@@ -33,8 +33,9 @@ on three levels:
    below DTHETA shows as 0 or +-DTHETA per seed: the RMS over seeds is reported with the count
    of seeds that differ.
 
-Level 4 (``--level 4``, not part of the default run) repeats level 3 on the dropped piles with
-a finer increment FINE_DTHETA, 'euler' only at FINE_DTS, to resolve errors below DTHETA.
+Level 4 (``--level 4``, not part of the default run) repeats level 3 on the dropped piles
+(``--fine-piles`` for others, e.g. the lattice piles) with a finer increment FINE_DTHETA,
+'euler' only at FINE_DTS, to resolve errors below DTHETA.
 
 Level 5 (``--level 5``): dropped piles prepared *and* tilted at dt = 0.04 and 0.01 ('euler',
 12 seeds each): another step gives another random pile, so the whole case is compared as a
@@ -607,12 +608,15 @@ def plot_work_precision(res: dict[str, Any], path: str | Path,
         if sc and math.isfinite(sc):
             ax.axhline(0.25 * sc, color=f"C{i + 2}", ls=":", lw=1.2,
                        label=f"scatter/4 {pile}")
+    ax.axhline(res["theta"]["dtheta"], color="grey", ls="--", lw=1.2,
+               label=f"tilt increment {res['theta']['dtheta']:g} deg (resolution)")
     ax.set(title=f"3. Theta_s vs the small-step value, RMS over seeds (0 drawn at {floor:g})",
            xlabel="CPU time per tilt [s]", ylabel="Theta_s error [degree]")
     if all(r["rms_error"] == 0 for d in res["theta"]["piles"].values()
            for r in d["runs"].values()):
-        ax.text(0.03, 0.5, f"every error is 0 at the tilt increment {res['theta']['dtheta']:g}"
-                " degree\n(dotted: a quarter of the seed scatter of each pile)",
+        ax.text(0.03, 0.32, f"every error is 0 at the tilt increment {res['theta']['dtheta']:g}"
+                " degree, i.e. below it (dashed)\n(dotted: a quarter of the seed scatter of each"
+                " pile)",
                 transform=ax.transAxes, fontsize=8)
     for ax in axes:
         ax.set_xscale("log")
@@ -630,7 +634,7 @@ def plot_work_precision(res: dict[str, Any], path: str | Path,
 # ----------------------------------------------------------------------------- driver
 def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | None = None,
                    plot: str | None = None, levels: tuple[int, ...] = (1, 2, 3),
-                   workers: int = 1,
+                   workers: int = 1, fine_piles: tuple[tuple[str, str], ...] = FINE_PILES,
                    log: Callable[[str], None] = log_stderr) -> dict[str, Any]:
     """Run the three levels; return every figure as a JSON-ready dict (module docstring)."""
     dts = QUICK_DTS if quick else DTS
@@ -663,7 +667,7 @@ def bench_accuracy(quick: bool = False, reps: int | None = None, seeds: int | No
         res["choice"] = choose_default(res)
     if 4 in levels:
         res["theta_fine"] = level_theta(
-            FINE_DTS, seeds or 4, FINE_DTHETA, DT_REF_THETA, FINE_PILES, THETA_ELEMENTS, 70.0,
+            FINE_DTS, seeds or 4, FINE_DTHETA, DT_REF_THETA, fine_piles, THETA_ELEMENTS, 70.0,
             log, workers, (), ("euler",), False)
     if 5 in levels:
         res["drop_statistics"] = level_drop_statistics(
@@ -809,6 +813,9 @@ def add_accuracy_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run only this level (repeatable; default 1, 2, 3; level 4: the "
                    "finer-increment Theta_s check of the dropped piles; level 5: dropped piles "
                    "prepared and tilted at dt = 0.04 vs 0.01 as distributions)")
+    p.add_argument("--fine-piles", default=None, metavar="PILE,...",
+                   help="level 4 piles (default monomer_drop,dimer_drop; any of "
+                   + ", ".join(f"{a}_{b}" for a, b in PILES) + ")")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for the Theta_s tilts (level 3; default 1)")
     p.add_argument("--plot", default=None, help="work-precision PNG (e.g. "
@@ -840,12 +847,21 @@ def main_accuracy(args: argparse.Namespace) -> int:
         print(json.dumps(res) if args.json else format_report(res))
         return 0
     levels = tuple(sorted(set(args.level))) if args.level else (1, 2, 3)
+    fine = FINE_PILES
+    if args.fine_piles:
+        names = {f"{a}_{b}": (a, b) for a, b in PILES}
+        bad = [p for p in args.fine_piles.split(",") if p not in names]
+        if bad:
+            raise SystemExit(f"--fine-piles {args.fine_piles!r}: unknown {bad}; allowed: "
+                             f"{', '.join(names)}")
+        fine = tuple(names[p] for p in args.fine_piles.split(","))
     res = _jsonable(bench_accuracy(args.quick, args.reps, args.seeds, args.plot, levels,
-                                   args.workers))
+                                   args.workers, fine))
     parts = ["repose bench accuracy"] + (["--json"] if args.json else []) + (
         ["--quick"] if args.quick else [])
     for flag, v in (("--reps", args.reps), ("--seeds", args.seeds), ("--plot", args.plot),
-                    ("--workers", args.workers if args.workers != 1 else None)):
+                    ("--workers", args.workers if args.workers != 1 else None),
+                    ("--fine-piles", args.fine_piles)):
         if v is not None:
             parts.append(f"{flag} {v}")
     parts += [f"--level {lv}" for lv in (args.level or [])]
