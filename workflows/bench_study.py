@@ -301,17 +301,22 @@ def compile_probe(cache_dir: Path | None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     env = _env(cache_dir)
     for label in ("cold", "warm") if cache_dir is not None else ("warm",):
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=REPO,
                               capture_output=True, text=True, timeout=1800)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(f"compile probe ({label}) failed: {proc.stderr[-800:]}")
         rec = json.loads(proc.stdout.strip().splitlines()[-1])
         rec["process_s"] = time.perf_counter() - t0
+        # CPU time of the process (user + sys): what the compile costs, whatever the load
+        rec["process_cpu_s"] = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         out[label] = rec
     out["load_s"] = out["warm"]["warm_up_s"]
     if "cold" in out:
         out["compile_s"] = out["cold"]["warm_up_s"] - out["warm"]["warm_up_s"]
+        out["compile_cpu_s"] = out["cold"]["process_cpu_s"] - out["warm"]["process_cpu_s"]
     return out
 
 
@@ -477,6 +482,7 @@ def bench_study(quick: bool = False, reps: int | None = None, study: str | Path 
         res["compile_probe"] = compile_probe(warm_cache)
         cw: dict[str, Any] = {
             "per_process_compile_s": res["compile_probe"].get("compile_s", math.nan),
+            "per_process_compile_cpu_s": res["compile_probe"].get("compile_cpu_s", math.nan),
             "per_process_cache_load_s": res["compile_probe"]["load_s"]}
         runs: dict[str, list[dict[str, Any]]] = {"w1": [], "w2": [], "cold_w2": []}
         if not table1_only:
@@ -535,7 +541,8 @@ def format_report(res: dict[str, Any]) -> str:
         for key in ("split_w1", "split_w2"):
             lines.append(f"  {key} [core-s]: "
                          + ", ".join(f"{k} {v:.1f}" for k, v in p[key].items()))
-    lines.append(f"compile per process {_num(cw['per_process_compile_s'])} s (cache load "
+    lines.append(f"compile per process {_num(cw['per_process_compile_s'])} s wall, "
+                 f"{_num(cw.get('per_process_compile_cpu_s'))} s CPU (cache load "
                  f"{_num(cw['per_process_cache_load_s'])} s)")
     if "cold_s" in cw:
         lines.append(f"cold {cw['cold_s']:.1f} s vs warm {cw['warm_s']:.1f} s (2 workers): "
