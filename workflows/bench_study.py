@@ -29,7 +29,8 @@ Split of a run (``split``), in core-seconds (workers x wall), adding up exactly:
 collapse_wall_time), ``analysis`` (run_time - protocol time: the Delaunay structure analysis
 plus unpacking the packing), ``task_other`` (rest of each task's span: records, packing
 arrays), ``idle_between_tasks`` (workers x span of the tasks - busy: scheduler latency, packing
-transfer, waiting for a stage, the tail where one worker has nothing left), ``before_tasks``
+transfer, waiting for a stage, the tail where one worker has nothing left: reported apart as
+``idle_start_of_worker`` and ``idle_end_of_worker``), ``before_tasks``
 and ``after_tasks`` (x workers: process start, imports, Numba warm-up, cluster start; archive,
 plot, cluster close). Overhead = the last four.
 
@@ -219,6 +220,14 @@ def split_run(tasks: dict[str, Any], workers: int, window: tuple[float, float] |
         out["before_tasks"] = workers * (first - t0)
         out["after_tasks"] = workers * (t1 - last)
         out["worker_pids"] = len({t["pid"] for t in spans})
+        by_pid: dict[int, list[dict[str, Any]]] = {}
+        for t in spans:
+            by_pid.setdefault(t["pid"], []).append(t)
+        if len(by_pid) == workers:  # of the idle time: workers waiting at the start and end
+            out["idle_start_of_worker"] = sum(min(t["start"] for t in ts) - first
+                                              for ts in by_pid.values())
+            out["idle_end_of_worker"] = sum(last - max(t["end"] for t in ts)
+                                            for ts in by_pid.values())
         out["utilisation_during_tasks"] = busy / (workers * (last - first))
     else:  # no per-task times: everything but the engine's own times is overhead
         out["overhead_unsplit"] = workers * wall - prep - run_time
