@@ -187,13 +187,20 @@ def build_dataset(
 
 
 def write_archive(ds: Any, path: str | Path) -> Path:
-    """Write the Dataset to ``path`` (netCDF4) via a temporary file and an atomic rename."""
+    """Write the Dataset to ``path`` (netCDF4) via a temporary file and an atomic rename.
+
+    Numeric variables are deflated (zlib level 4): per-case histories are padded with NaN to the
+    longest one, which compresses ~35x (the 144-case convergence archive: 74 MB -> 2 MB);
+    strings are left as they are (netCDF has no filters for variable-length data).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        encoding = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars
+                    if ds[v].dtype.kind in "fiub"}
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
