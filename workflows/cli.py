@@ -270,6 +270,26 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reference(args: argparse.Namespace) -> int:
+    from .archive import open_archive
+    from .query import select
+    from .reference import PAPER_TABLE1, against_reference, format_reference
+
+    ds = select(open_archive(args.archive), _where(args.where))
+    for var in args.var or ["theta_s", "p_d_bulk"]:
+        if args.ref:
+            ref = {int(k) if k.lstrip("-").isdigit() else k: float(v)
+                   for k, v in (r.split("=", 1) for r in args.ref)}
+        elif var in PAPER_TABLE1:
+            ref = PAPER_TABLE1[var]
+        else:
+            raise SystemExit(f"reference: no paper value for {var!r}; give --ref LEVEL=VALUE "
+                             f"(paper values exist for {sorted(PAPER_TABLE1)})")
+        rows = against_reference(ds, var, args.axis, ref, key=args.key)
+        print(format_reference(rows, var, args.axis))
+    return 0
+
+
 def cmd_robustness(args: argparse.Namespace) -> int:
     from . import robustness
     from .archive import open_archive
@@ -388,6 +408,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="largest |paired change| of the last pair that counts as converged")
     cv.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     cv.set_defaults(func=cmd_convergence)
+
+    rf = sub.add_parser("reference", help="mean ± std per level beside reference values "
+                                          "(default: the paper's Table I)")
+    rf.add_argument("archive")
+    rf.add_argument("--var", action="append", help="variable (default theta_s and p_d_bulk)")
+    rf.add_argument("--axis", default="aspect", help="levels (default aspect)")
+    rf.add_argument("--key", help="coordinate along the axis that indexes the reference "
+                                  "(e.g. aspect on a zipped axis)")
+    rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE",
+                    help="reference values (default: Table I of the paper for theta_s, p_d)")
+    rf.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    rf.set_defaults(func=cmd_reference)
 
     rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
     rb.add_argument("archive")
