@@ -64,8 +64,12 @@ SCENES: dict[str, tuple[str, str, int, float, int]] = {
     "mono_700_hex": ("mono", "hex", 700, 20.0, 20_000),
     "mono_10000_hex": ("mono", "hex", 10_000, 100.0, 4_000),
     "mono_100000_hex": ("mono", "hex", 100_000, 400.0, 500),
+    "mono_1000000_hex": ("mono", "hex", 1_000_000, 1265.0, 200),
 }
 QUICK_SCENES = ("mono_700_settled", "dimer_700_settled")
+# the default run: every scene but the 10^6 one (its preparation alone takes minutes); that one
+# runs when asked for by name (--scenes)
+DEFAULT_SCENES = tuple(k for k in SCENES if k != "mono_1000000_hex")
 PARALLEL_MIN_N = 10_000  # scenes this large also time the prange path (1 and 2 threads)
 # engine paths: RunParams keywords and Numba thread count
 MODES: dict[str, tuple[dict[str, bool], int]] = {
@@ -457,7 +461,8 @@ def _git_commit() -> str:
 
 def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammps: bool = True,
                  *, lammps_bin: str | None = None, lammps_data: str | None = None,
-                 compile_time: bool = True, skins: bool = False, log=None) -> dict:
+                 compile_time: bool = True, skins: bool = False,
+                 scenes: tuple[str, ...] | None = None, log=None) -> dict:
     """Run the engine benchmark; return every figure as a JSON-ready dict.
 
     Args:
@@ -469,6 +474,7 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
         lammps_data: folder of LAMMPS-prepared data files to read the scenes from.
         compile_time: measure cold vs warm compile in subprocesses.
         skins: also scan the neighbour skin on the N = 700 scenes.
+        scenes: scene keys to run (default: DEFAULT_SCENES, or QUICK_SCENES with quick).
         log: progress printer (default: stderr).
     """
     import numba
@@ -477,7 +483,10 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
         def log(msg):
             print(msg, file=sys.stderr, flush=True)
 
-    keys = QUICK_SCENES if quick else tuple(SCENES)
+    keys = scenes or (QUICK_SCENES if quick else DEFAULT_SCENES)
+    unknown = [k for k in keys if k not in SCENES]
+    if unknown:
+        raise ValueError(f"scenes = {unknown}; allowed: {sorted(SCENES)}")
     res: dict = {
         "command": "repose bench engine" + (" --quick" if quick else "") + f" --reps {reps}",
         "git_commit": _git_commit(),
@@ -650,6 +659,9 @@ def add_engine_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--skin-scan", action="store_true", help="also scan the neighbour skin")
     p.add_argument("--no-compile", dest="compile_time", action="store_false",
                    help="skip the cold/warm compile-time subprocesses")
+    p.add_argument("--scenes", default=None,
+                   help=f"comma-separated scene keys (default: all but the 10^6 one); "
+                        f"allowed: {', '.join(SCENES)}")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
     p.set_defaults(func=main_engine)
     return p
@@ -668,7 +680,7 @@ def _command(args: argparse.Namespace) -> str:
         if on:
             parts.append(flag)
     for flag, val in (("--lammps-bin", args.lammps_bin), ("--lammps-data", args.lammps_data),
-                      ("--out", args.out)):
+                      ("--scenes", args.scenes), ("--out", args.out)):
         if val:
             parts.append(f"{flag} {val}")
     return " ".join(parts)
@@ -679,9 +691,13 @@ def main_engine(args: argparse.Namespace) -> int:
     if args.reps < 1:
         print(f"--reps = {args.reps}; allowed: an integer >= 1", file=sys.stderr)
         return 2
+    scenes = tuple(args.scenes.split(",")) if args.scenes else None
+    if scenes and any(k not in SCENES for k in scenes):
+        print(f"--scenes = {args.scenes}; allowed: {', '.join(SCENES)}", file=sys.stderr)
+        return 2
     res = bench_engine(args.quick, args.reps, args.threads, args.lammps,
                        lammps_bin=args.lammps_bin, lammps_data=args.lammps_data,
-                       compile_time=args.compile_time, skins=args.skin_scan)
+                       compile_time=args.compile_time, skins=args.skin_scan, scenes=scenes)
     res["command"] = _command(args)
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
