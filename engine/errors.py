@@ -17,9 +17,11 @@ class StepTooLarge(EngineError, ValueError):
         self.dt = dt
         self.limit = limit
         self.integrator = integrator
+        scheme = ("the overdamped dynamics" if integrator == "overdamped"
+                  else f"integrator '{integrator}'")
         msg = (
-            f"dt = {dt:g} is beyond the stability limit dt_max = {limit:.4g} of integrator "
-            f"'{integrator}' for these parameters; allowed: 0 < dt < {limit:.4g}"
+            f"dt = {dt:g} is beyond the stability limit dt_max = {limit:.4g} of {scheme} "
+            f"for these parameters; allowed: 0 < dt < {limit:.4g}"
         )
         if detail:
             msg += f" ({detail})"

@@ -294,21 +294,26 @@ class Simulation:
             return
         e = self.energies()
         s = self.state
+        # overdamped: the solved velocities carry no energy of their own; the potential energy
+        # (elastic + gravitational) is what the force balance can only lower
+        total = e.elastic + e.gravitational if self.overdamped else e.total
+        soft = e.elastic if self.overdamped else e.kinetic + e.elastic
         if self._energy_ref is not None:
             ref, ref_soft, ref_theta = self._energy_ref
             dtheta = abs(s.gravity_angle - ref_theta)
             work = float(np.sum(s.mass * self.contact.gravity * np.hypot(s.com[:, 0], s.com[:, 1])))
             allowed = 0.1 * ref_soft + work * dtheta + 1e-12 * s.n_mobile
-            if e.total - ref > allowed:
+            if total - ref > allowed:
                 raise Unstable(
                     "energy_growth", s.step,
-                    f"mechanical energy grew from {ref:.6g} to {e.total:.6g} (allowed "
+                    f"{'potential' if self.overdamped else 'mechanical'} energy grew from "
+                    f"{ref:.6g} to {total:.6g} (allowed "
                     f"{allowed:.3g}) without work done, at dt = {self.run_params.dt:g} "
                     f"(computed limit {self.dt_limit:.4g})",
                 )
         if not np.isfinite(e.total):
             raise Unstable("nonfinite", s.step, "non-finite energy")
-        self._energy_ref = (e.total, e.kinetic + e.elastic, s.gravity_angle)
+        self._energy_ref = (total, soft, s.gravity_angle)
 
     # --------------------------------------------------------------- queries
     def kinetic_per_element(self) -> float:

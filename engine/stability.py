@@ -45,6 +45,7 @@ from .params import INTEGRATORS, ContactParams, RunParams, check_dynamics
 
 VERLET_SAFETY = 0.45
 OVERDAMPED_SAFETY = 0.5
+OVERDAMPED_MOVE = 0.1  # overdamped: largest move per step at the terminal speed, in r_g
 
 
 @dataclass(frozen=True)
@@ -189,8 +190,8 @@ def critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
     return VERLET_SAFETY * linear if integrator == "verlet" else linear
 
 
-def overdamped_critical_dt(contact: ContactParams) -> float:
-    """Largest stable step of the overdamped dynamics, a bound over every packing [time].
+def overdamped_linear_bound(contact: ContactParams) -> float:
+    """The linear stability bound of the overdamped dynamics over every packing [time].
 
     Per unit mass the dynamics is x' = -C^{-1} K x, stable while dt lambda <= 2 for every
     eigenvalue of C^{-1} K. Every bond's damping is at least gamma_min times its stiffness over
@@ -199,16 +200,30 @@ def overdamped_critical_dt(contact: ContactParams) -> float:
     six contacts per element, Gershgorin gives K_max <= 12 k_g. The triangular lattice's own
     limit (C(q)^{-1} K(q) over its zone) is not a bound here: a pressed pair or chain, with fewer
     damped bonds per unit stiffness, blows up first (measured: a lattice pile at 0.9 of the
-    lattice value). Rigid clumps only add damping for the same stiffness. The bound is linear:
-    contacts that open and close within a step make a piecewise-linear map it does not cover,
-    and flowing piles (tilted 25°, 60 elements) failed from 0.7 of it at k_g = 1000,
-    gamma = gamma_s = 100 (0.95 at the defaults) while every scene measured ran at 0.5; the
-    limit is the bound times OVERDAMPED_SAFETY = 0.5.
+    lattice value). Rigid clumps only add damping for the same stiffness.
     """
     md = 0.5 if contact.damping_mass == "reduced" else 1.0
     k_max = 12.0 * contact.k_g
     lam = k_max / (contact.eta + contact.gamma * md * k_max / contact.k_g)
-    return OVERDAMPED_SAFETY * 2.0 / lam
+    return 2.0 / lam
+
+
+def overdamped_critical_dt(contact: ContactParams) -> float:
+    """Largest step of the overdamped dynamics [time]: the smaller of two limits.
+
+    Stability: the linear bound (``overdamped_linear_bound``) times OVERDAMPED_SAFETY = 0.5. The
+    bound is linear: contacts that open and close within a step make a piecewise-linear map it
+    does not cover, and flowing piles (tilted 25°, 60 elements) failed from 0.7 of it at
+    k_g = 1000, gamma = gamma_s = 100 (0.95 at the defaults), while every scene measured ran at
+    0.5. Resolution: for soft, strongly damped contacts the bound grows without limit (k_g = 1,
+    gamma = 100: dt = 100), and piles blew up at 0.25 of it because grains crossed their
+    contacts in one step (benchmarks/stability.md); a grain at the drag terminal speed g/eta
+    must move at most OVERDAMPED_MOVE = 0.1 r_g per step, dt <= 0.1 r_g eta / g.
+    """
+    limit = OVERDAMPED_SAFETY * overdamped_linear_bound(contact)
+    if contact.gravity > 0.0:
+        limit = min(limit, OVERDAMPED_MOVE * contact.radius * contact.eta / contact.gravity)
+    return limit
 
 
 def step_limit(contact: ContactParams, run: RunParams) -> tuple[float, str]:

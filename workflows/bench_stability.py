@@ -144,9 +144,9 @@ def scheme_limits(contact: Any, scheme: str) -> tuple[float, float, str]:
     formula is evaluated anyway (NaN if it has no value) and the refusal text is returned.
     """
     from engine.stability import (
-        OVERDAMPED_SAFETY,
         linear_critical_dt,
         overdamped_critical_dt,
+        overdamped_linear_bound,
         step_limit,
     )
 
@@ -160,7 +160,7 @@ def scheme_limits(contact: Any, scheme: str) -> tuple[float, float, str]:
         except ZeroDivisionError:
             limit = math.nan
     if scheme == "overdamped":
-        return limit, limit / OVERDAMPED_SAFETY, refusal
+        return limit, overdamped_linear_bound(contact), refusal
     return limit, linear_critical_dt(contact, scheme), refusal
 
 

@@ -35,7 +35,12 @@ from engine import (
     prepare,
     tilt,
 )
-from engine.stability import OVERDAMPED_SAFETY, overdamped_critical_dt
+from engine.stability import (
+    OVERDAMPED_MOVE,
+    OVERDAMPED_SAFETY,
+    overdamped_critical_dt,
+    overdamped_linear_bound,
+)
 
 DELTA0 = 0.05
 
@@ -118,11 +123,31 @@ def test_limit_without_contact_damping():
         OVERDAMPED_SAFETY * c.eta / (6.0 * c.k_g), rel=1e-12)
 
 
+def test_soft_strongly_damped_contacts_are_limited_by_the_move_per_step():
+    """k_g = 1, gamma = 100: the linear bound allows dt = 100, where a grain at the terminal
+    speed g/eta would cross 1.9 diameters per step; the limit is 0.1 r_g eta / g instead, and a
+    lattice pile tilted to 25° runs stably at 0.9 of it."""
+    c = ContactParams(k_g=1.0, gamma=100.0, gamma_s=100.0)
+    move = OVERDAMPED_MOVE * c.radius * c.eta / c.gravity
+    assert overdamped_critical_dt(c) == pytest.approx(move, rel=1e-12)
+    assert OVERDAMPED_SAFETY * overdamped_linear_bound(c) > 20 * move
+    pk = prepare(Box(width=6.4, height=10.0), linear_nmer(1, DIA),
+                 settings=PrepareSettings(method="lattice", n_elements=60), seed=0)
+    st = pk.state.copy()
+    st.gravity_angle = math.radians(25.0)
+    dt = 0.9 * overdamped_critical_dt(c)
+    # energy checks every 50 steps: the potential energy must not grow (it did not misfire)
+    sim = Simulation(st, c, RunParams(dt=dt, dynamics="overdamped", energy_check_every=50))
+    sim.run(round(2000.0 / dt))
+    assert sim.max_overlap < 0.5 * R_G
+    assert np.all(np.isfinite(st.pos))
+
+
 def test_step_beyond_the_overdamped_limit_is_refused_and_names_it():
     c = ContactParams()
     limit = overdamped_critical_dt(c)
     assert check_dt(c, RunParams(dt=0.5 * limit, dynamics="overdamped")) == limit
-    with pytest.raises(StepTooLarge, match="overdamped"):
+    with pytest.raises(StepTooLarge, match="of the overdamped dynamics"):
         check_dt(c, RunParams(dt=1.01 * limit, dynamics="overdamped"))
 
 
