@@ -6,7 +6,7 @@ Public API (no I/O, no study files). See SPEC §1 for the model and its interpre
 from .collapsing import CollapseResult, CollapseSettings, collapse, flank_slope, spectral_peak
 from .compile import warm_up
 from .errors import EngineError, StepTooLarge, Unstable
-from .params import INTEGRATORS, ContactParams, RunParams
+from .params import DYNAMICS, INTEGRATORS, ContactParams, RunParams
 from .preparation import METHODS, Packing, PrepareInfo, PrepareSettings, prepare, surface_profile
 from .scene import Box, wall_elements
 from .shapes import Shape, bent_trimer, linear_nmer
@@ -16,6 +16,7 @@ from .state import State, build_state
 from .tilting import TILT_MODES, AvalancheDetector, DetectorSettings, TiltResult, TiltSettings, tilt
 
 __all__ = [
+    "DYNAMICS",
     "INTEGRATORS",
     "METHODS",
     "TILT_MODES",

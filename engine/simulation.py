@@ -288,6 +288,8 @@ class Simulation:
         model can only fall. Allowed growth between checks: 10 % of the kinetic + elastic
         energy (discrete-time sampling of contacts), the work a rotating gravity can do
         (m g |x| |d theta| per grain) and 1e-12 per element; wall motion skips the check.
+        Overdamped dynamics checks the potential (elastic + gravitational) energy alone, which its
+        force balance can only lower, with 10 % of the elastic energy allowed.
         """
         if self.move_walls:
             self._energy_ref = None
