@@ -7,7 +7,7 @@ if [ -f runs/table1.nc ]; then
   cp runs/table1.nc $R/table1.nc
   repose query runs/table1.nc --mean-over seed theta_s p_d p_d_bulk theta_moving psi6 axis_order_s > $R/table1.txt
   repose ordering runs/table1.nc --var theta_s --axis aspect > $R/table1_ordering.txt
-  repose plot line runs/table1.nc --x aspect --hue preparation -o $R/table1_theta_s.png
+  repose plot line runs/table1.nc --x aspect --hue preparation --paper -o $R/table1_theta_s.png
   for a in 1 2 3; do for p in lattice drop; do
     repose plot packing runs/table1.nc --where aspect=$a --where preparation=$p --where seed=0 -o $R/fig2_aspect${a}_${p}.png
   done; done
@@ -44,6 +44,12 @@ if [ -f runs/convergence.nc ]; then
     repose convergence runs/convergence.nc --axis tilt --chain 5,6,7,3 --tol 0.5 \
       --var theta_s --var theta_moving --var theta_onset --var theta_cumulative
   } > $R/convergence.txt
+  for p in lattice drop; do
+    repose plot line runs/convergence.nc --x tilt --hue aspect --where preparation=$p -o $R/convergence_$p.png
+  done
+fi
+if [ -f $R/readings_all.nc ]; then
+  repose plot line $R/readings_all.nc --x aspect --hue reading --paper -o $R/readings_theta_s.png
 fi
 if [ -f runs/overdamped.nc ]; then
   cp runs/overdamped.nc $R/overdamped.nc

@@ -199,7 +199,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if args.kind == "phase":
         ax = plots.phase_diagram(ds, args.x, args.y, args.var)
     else:
-        ax = plots.against_axis(ds, args.x, args.var, hue=args.hue)
+        ax = plots.against_axis(ds, args.x, args.var, hue=args.hue,
+                                reference=_reference(args.ref, args.paper, args.var))
     print(plots.save(ax, args.output))
     return 0
 
@@ -270,21 +271,29 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference(refs: list[str] | None, paper: bool, var: str) -> dict | None:
+    """Reference values from ``--ref LEVEL=VALUE`` options, or the paper's for ``var``."""
+    from .reference import PAPER_TABLE1
+
+    if refs:
+        return {int(k) if k.lstrip("-").isdigit() else k: float(v)
+                for k, v in (r.split("=", 1) for r in refs)}
+    if not paper:
+        return None
+    if var not in PAPER_TABLE1:
+        raise SystemExit(f"reference: no paper value for {var!r}; give --ref LEVEL=VALUE "
+                         f"(paper values exist for {sorted(PAPER_TABLE1)})")
+    return PAPER_TABLE1[var]
+
+
 def cmd_reference(args: argparse.Namespace) -> int:
     from .archive import open_archive
     from .query import select
-    from .reference import PAPER_TABLE1, against_reference, format_reference
+    from .reference import against_reference, format_reference
 
     ds = select(open_archive(args.archive), _where(args.where))
     for var in args.var or ["theta_s", "p_d_bulk"]:
-        if args.ref:
-            ref = {int(k) if k.lstrip("-").isdigit() else k: float(v)
-                   for k, v in (r.split("=", 1) for r in args.ref)}
-        elif var in PAPER_TABLE1:
-            ref = PAPER_TABLE1[var]
-        else:
-            raise SystemExit(f"reference: no paper value for {var!r}; give --ref LEVEL=VALUE "
-                             f"(paper values exist for {sorted(PAPER_TABLE1)})")
+        ref = _reference(args.ref, True, var)
         rows = against_reference(ds, var, args.axis, ref, key=args.key)
         print(format_reference(rows, var, args.axis))
     return 0
@@ -367,6 +376,10 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--y", required=True, help="axis along y")
         else:
             k.add_argument("--hue", help="one line per value of this axis")
+            k.add_argument("--ref", action="append", metavar="X=VALUE",
+                           help="reference values drawn as stars")
+            k.add_argument("--paper", action="store_true",
+                           help="draw the paper's Table I values of the variable as stars")
         k.add_argument("--var", default="theta_s", help="variable (default theta_s)")
         k.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
         k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",

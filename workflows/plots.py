@@ -121,11 +121,12 @@ def phase_diagram(
 
 def against_axis(
     ds: Any, x: str, var: str = "theta_s", hue: str | None = None, seed_dim: str = "seed",
-    ax: Any = None,
+    ax: Any = None, reference: dict[Any, float] | None = None, reference_label: str = "paper",
 ) -> Any:
     """``var`` against one axis: seed mean with ± std error bars, one line per ``hue`` value.
 
-    A categorical ``x`` (strings) is drawn at equally spaced positions. Returns the Axes.
+    A categorical ``x`` (strings) is drawn at equally spaced positions. ``reference`` (x value ->
+    value, e.g. the paper's Table I) is drawn as black stars. Returns the Axes.
     """
     plt = _pyplot()
     keep = [x] if hue is None else [hue, x]
@@ -140,12 +141,18 @@ def against_axis(
     for h, m, s in groups:
         ax.errorbar(pos, np.asarray(m.values, float), yerr=np.asarray(s.values, float),
                     marker="o", capsize=3, label=None if h is None else f"{hue} = {h}")
+    if reference:
+        ref = [(p, reference[v]) for p, v in zip(pos, xv.tolist(), strict=True)
+               if v in reference]
+        if ref:
+            ax.plot([p for p, _ in ref], [r for _, r in ref], "k*", markersize=12,
+                    label=reference_label, zorder=5)
     if xv.dtype.kind not in "fiu":
         ax.set_xticks(pos, _ticks(xv))
     ax.set_xlabel(_label(ds, x))
     ax.set_ylabel(_label(ds, var))
     ax.set_title(f"{var}: mean ± std over {seed_dim}")
-    if hue is not None:
+    if hue is not None or reference:
         ax.legend(fontsize=8)
     return ax
 

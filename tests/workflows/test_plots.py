@@ -54,6 +54,16 @@ def test_against_axis_error_bars(ds, tmp_path):
     assert plots.save(cat, tmp_path / "l.pdf").read_bytes()[:4] == b"%PDF"
 
 
+def test_reference_values_are_stars_at_their_x(ds):
+    ax = plots.against_axis(ds, "k_g", hue="preparation", reference={10.0: 27.0, 40.0: 16.0,
+                                                                     99.0: 1.0})
+    stars = [ln for ln in ax.lines if ln.get_label() == "paper"]
+    assert len(stars) == 1
+    np.testing.assert_allclose(stars[0].get_xdata(), [10.0, 40.0])  # 99 is not on the axis
+    np.testing.assert_allclose(stars[0].get_ydata(), [27.0, 16.0])
+    assert "paper" in [t.get_text() for t in ax.get_legend().get_texts()]
+
+
 def test_plot_errors(ds, tmp_path):
     with pytest.raises(plots.PlotError, match="axes preparation are neither drawn nor averaged"):
         plots.against_axis(ds, "k_g")
