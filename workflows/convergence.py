@@ -45,12 +45,9 @@ def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
         chain: level indices along ``axis``, coarse to fine (at least two).
         tol: the largest |difference| of the last pair that counts as converged [var's unit].
     """
-    if var not in ds:
-        raise ValueError(f"convergence: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
-    da = ds[var]
-    for d in (axis, seed_dim):
-        if d not in da.dims:
-            raise ValueError(f"convergence: {var} has no dimension {d!r}; it has {list(da.dims)}")
+    from .query import variable
+
+    da = variable(ds, var, (axis, seed_dim), "convergence")
     n = da.sizes[axis]
     if len(chain) < 2 or any(not 0 <= i < n for i in chain):
         raise ValueError(f"convergence: chain = {chain}; allowed: >= 2 level indices in [0, {n})")

@@ -59,12 +59,9 @@ def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str 
     """
     from scipy.stats import mannwhitneyu
 
-    if var not in ds:
-        raise ValueError(f"ordering: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
-    da = ds[var]
-    for d in (axis, seed_dim):
-        if d not in da.dims:
-            raise ValueError(f"ordering: {var} has no dimension {d!r}; it has {list(da.dims)}")
+    from .query import variable
+
+    da = variable(ds, var, (axis, seed_dim), "ordering")
     others = [d for d in da.dims if d not in (axis, seed_dim)]
     levels = list(da[axis].values.tolist())
     n_pairs = len(levels) * (len(levels) - 1)

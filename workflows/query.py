@@ -99,6 +99,17 @@ def select(ds: Any, where: Mapping[str, Any]) -> Any:
     return ds
 
 
+def variable(ds: Any, var: str, dims: Sequence[str], who: str) -> Any:
+    """``ds[var]``, checked to exist and to have ``dims`` (ValueError naming what is allowed)."""
+    if var not in ds:
+        raise ValueError(f"{who}: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
+    da = ds[var]
+    for d in dims:
+        if d not in da.dims:
+            raise ValueError(f"{who}: {var} has no dimension {d!r}; it has {list(da.dims)}")
+    return da
+
+
 def _grid_coords(ds: Any) -> list[str]:
     return [c for c in ds.coords if ds[c].ndim == 1 and c != "time"]
 

@@ -43,12 +43,9 @@ def against_reference(ds: Any, var: str, axis: str, reference: dict[Any, float],
 
     ``key`` names the coordinate along ``axis`` whose values index ``reference`` (default: the
     axis itself; e.g. key 'aspect' on a zipped 'shape' axis)."""
-    if var not in ds:
-        raise ValueError(f"reference: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
-    da = ds[var]
-    for d in (axis, seed_dim):
-        if d not in da.dims:
-            raise ValueError(f"reference: {var} has no dimension {d!r}; it has {list(da.dims)}")
+    from .query import variable
+
+    da = variable(ds, var, (axis, seed_dim), "reference")
     others = [d for d in da.dims if d not in (axis, seed_dim)]
     rows: list[ReferenceRow] = []
     for idx in itertools.product(*[range(da.sizes[d]) for d in others]):
