@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from .query import variable
+
 
 @dataclass(frozen=True)
 class ChainCell:
@@ -45,8 +47,6 @@ def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
         chain: level indices along ``axis``, coarse to fine (at least two).
         tol: the largest |difference| of the last pair that counts as converged [var's unit].
     """
-    from .query import variable
-
     da = variable(ds, var, (axis, seed_dim), "convergence")
     n = da.sizes[axis]
     if len(chain) < 2 or any(not 0 <= i < n for i in chain):

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from .query import variable
+
 
 @dataclass(frozen=True)
 class Comparison:
@@ -58,8 +60,6 @@ def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str 
         is above every other level with confidence, or None.
     """
     from scipy.stats import mannwhitneyu
-
-    from .query import variable
 
     da = variable(ds, var, (axis, seed_dim), "ordering")
     others = [d for d in da.dims if d not in (axis, seed_dim)]

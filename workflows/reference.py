@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .query import variable
+
 # Olson et al., Table I, simulation column (SPEC §4): Theta_s [degree] and P_d [1] per aspect
 PAPER_TABLE1: dict[str, dict[int, float]] = {
     "theta_s": {1: 27.0, 2: 40.0, 3: 16.0},
@@ -43,8 +45,6 @@ def against_reference(ds: Any, var: str, axis: str, reference: dict[Any, float],
 
     ``key`` names the coordinate along ``axis`` whose values index ``reference`` (default: the
     axis itself; e.g. key 'aspect' on a zipped 'shape' axis)."""
-    from .query import variable
-
     da = variable(ds, var, (axis, seed_dim), "reference")
     others = [d for d in da.dims if d not in (axis, seed_dim)]
     rows: list[ReferenceRow] = []
