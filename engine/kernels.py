@@ -1016,14 +1016,14 @@ def _od_diag_terms(dx, dy, nx, ny, a, b):
 
 @njit(**JIT_FLAGS)
 def _od_diagonal(pos, com, grain_start, grain_of, nbr_start, nbr_idx, half, n_mobile, planes, p,
-                 inv_diag):
-    """Inverse of A's diagonal per grain, (n_grain, 3) (0 for the rotation of one-element
-    grains, which carry none)."""
+                 diag, inv_diag):
+    """Inverse of A's diagonal per grain into inv_diag, (n_grain, 3) (0 for the rotation of
+    one-element grains, which carry none); diag is a work array of the same shape."""
     dia2 = 4.0 * p.radius * p.radius
     md_m = 0.5 * p.mass if p.reduced_mass > 0.0 else p.mass
     md_w = p.mass
     n_grain = grain_start.shape[0] - 1
-    diag = np.zeros((n_grain, 3))
+    diag[:, :] = 0.0
     for g in range(n_grain):
         for i in range(grain_start[g], grain_start[g + 1]):
             dx = pos[i, 0] - com[g, 0]
@@ -1176,6 +1176,7 @@ def advance_overdamped(pos, vel, force, ovl, com, angle, com_vel, omega, grain_s
     u = np.empty((n_grain, 3))
     b = np.empty((n_grain, 3))
     inv_diag = np.empty((n_grain, 3))
+    diag = np.empty((n_grain, 3))
     r = np.empty((n_grain, 3))
     z = np.empty((n_grain, 3))
     s = np.empty((n_grain, 3))
@@ -1201,7 +1202,7 @@ def advance_overdamped(pos, vel, force, ovl, com, angle, com_vel, omega, grain_s
             b[g, 1] = fy
             b[g, 2] = tq
         _od_diagonal(pos, com, grain_start, grain_of, nbr_start, nbr_idx, half, n_mobile, planes,
-                     p, inv_diag)
+                     p, diag, inv_diag)
         it = _od_solve(u, b, inv_diag, pos, com, grain_start, wv, mm, mw, nbr_start, nbr_idx,
                        half, n_mobile, planes, pd, force, ovl, r, z, s, a_s)
         if it < 0:

@@ -51,6 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .bench_common import emit
+
 RADIUS = 0.4
 DIAMETER = 0.8
 DT = 0.01
@@ -699,10 +701,7 @@ def main_engine(args: argparse.Namespace) -> int:
                        lammps_bin=args.lammps_bin, lammps_data=args.lammps_data,
                        compile_time=args.compile_time, skins=args.skin_scan, scenes=scenes)
     res["command"] = _command(args)
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(res) if args.json else format_report(res))
-    return 0
+    return emit(res, args.out, args.json, format_report)
 
 
 def main(argv: list[str] | None = None) -> int:

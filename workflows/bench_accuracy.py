@@ -65,6 +65,8 @@ from .bench_common import (
     DIAMETER,
     RADIUS,
     cpu_timer,
+    emit,
+    jsonable,
     log_stderr,
     median,
     pareto_front,
@@ -785,18 +787,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -855,7 +845,7 @@ def main_accuracy(args: argparse.Namespace) -> int:
             raise SystemExit(f"--fine-piles {args.fine_piles!r}: unknown {bad}; allowed: "
                              f"{', '.join(names)}")
         fine = tuple(names[p] for p in args.fine_piles.split(","))
-    res = _jsonable(bench_accuracy(args.quick, args.reps, args.seeds, args.plot, levels,
+    res = jsonable(bench_accuracy(args.quick, args.reps, args.seeds, args.plot, levels,
                                    args.workers, fine))
     parts = ["repose bench accuracy"] + (["--json"] if args.json else []) + (
         ["--quick"] if args.quick else [])
@@ -866,10 +856,7 @@ def main_accuracy(args: argparse.Namespace) -> int:
             parts.append(f"{flag} {v}")
     parts += [f"--level {lv}" for lv in (args.level or [])]
     res["command"] = " ".join(parts)
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(res) if args.json else format_report(res))
-    return 0
+    return emit(res, args.out, args.json, format_report)
 
 
 if __name__ == "__main__":  # pragma: no cover

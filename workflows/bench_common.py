@@ -9,6 +9,7 @@ reads a study file; nothing writes outside the paths it is given.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import platform
@@ -178,3 +179,28 @@ def finite_or(x: float, default: float = 0.0) -> float:
     """x if finite else default (keeps NaN/inf out of archives and JSON)."""
     return float(x) if math.isfinite(x) else float(default)
 
+
+
+def jsonable(x: Any) -> Any:
+    """Plain JSON values: str keys, lists for arrays and tuples, Python scalars, None for non-finite
+    floats (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return jsonable(x.item())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def emit(res: dict[str, Any], out: str | None, as_json: bool, report: Any) -> int:
+    """The end of every ``repose bench`` command: write ``res`` to ``out`` (indented JSON) when
+    given, print one JSON object (``as_json``) or ``report(res)``; exit code 0."""
+    if out:
+        Path(out).write_text(json.dumps(res, indent=1) + "\n")
+    print(json.dumps(res) if as_json else report(res))
+    return 0

@@ -33,7 +33,6 @@ Usage: ``repose bench skips [--json] [--quick] [--reps N] [--out FILE]``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
@@ -44,7 +43,15 @@ from typing import Any
 
 import numpy as np
 
-from .bench_common import cpu_timer, log_stderr, median, provenance, scene_packing
+from .bench_common import (
+    cpu_timer,
+    emit,
+    jsonable,
+    log_stderr,
+    median,
+    provenance,
+    scene_packing,
+)
 
 TINY_SKIN = 1e-9  # [length]
 FIXED_SETTLE = 2000.0  # [time]: fixed-length relaxation, above every settle time measured here
@@ -453,16 +460,11 @@ def add_skips_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def main_skips(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench skips``."""
-    from .bench_accuracy import _jsonable
-
-    res = _jsonable(bench_skips(args.quick, args.reps))
+    res = jsonable(bench_skips(args.quick, args.reps))
     res["command"] = " ".join(["repose bench skips"] + (["--json"] if args.json else [])
                               + (["--quick"] if args.quick else [])
                               + ([f"--reps {args.reps}"] if args.reps else []))
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(res) if args.json else format_report(res))
-    return 0
+    return emit(res, args.out, args.json, format_report)
 
 
 if __name__ == "__main__":  # pragma: no cover

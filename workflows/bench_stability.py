@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import sys
 import tempfile
@@ -72,7 +71,15 @@ from typing import Any
 
 import numpy as np
 
-from .bench_common import finite_or, log_stderr, pressed_patch, provenance, scene_packing
+from .bench_common import (
+    emit,
+    finite_or,
+    jsonable,
+    log_stderr,
+    pressed_patch,
+    provenance,
+    scene_packing,
+)
 
 MULTIPLES: tuple[float, ...] = (0.25, 0.5, 0.9, 1.0, 1.5, 3.0)
 QUICK_MULTIPLES: tuple[float, ...] = (0.5, 1.0, 3.0)
@@ -674,18 +681,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -708,15 +703,12 @@ def add_stability_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def main_stability(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench stability``."""
-    res = _jsonable(bench_stability(args.quick, args.long_steps, args.archive))
+    res = jsonable(bench_stability(args.quick, args.long_steps, args.archive))
     parts = ["repose bench stability"] + (["--json"] if args.json else []) + (
         ["--quick"] if args.quick else []) + (
         [f"--long-steps {args.long_steps}"] if args.long_steps else [])
     res["command"] = " ".join(parts)
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(res) if args.json else format_report(res))
-    return 0
+    return emit(res, args.out, args.json, format_report)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -60,7 +60,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .bench_common import REPO, log_stderr, median, provenance
+from .bench_common import REPO, emit, jsonable, log_stderr, median, provenance
 
 QUICK_STUDY = REPO / "studies" / "quick.toml"
 # the quick workload: studies/quick.toml shrunk to 4 cases of 40 elements (about 1 s each)
@@ -622,16 +622,11 @@ def _command(args: argparse.Namespace) -> str:
 
 def main_study(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench study``."""
-    from .bench_accuracy import _jsonable
-
-    res = _jsonable(bench_study(args.quick, args.reps, args.study, args.overrides, args.cold,
+    res = jsonable(bench_study(args.quick, args.reps, args.study, args.overrides, args.cold,
                                 args.table1_seeds, wait_idle=args.wait_idle,
                                 table1_only=args.table1_only))
     res["command"] = _command(args)
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(res) if args.json else format_report(res))
-    return 0
+    return emit(res, args.out, args.json, format_report)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from workflows import bench_study as bs
-from workflows.bench_accuracy import _jsonable
+from workflows.bench_common import jsonable
 from workflows.cli import build_parser
 
 pytestmark = pytest.mark.cluster
@@ -52,7 +52,7 @@ def test_quick_runs_compute_every_case_on_one_and_two_workers(quick):
     assert 0 < p["speedup"] < 2.5
     assert res["compile_probe"]["load_s"] > 0
     assert isinstance(res["machine_idle"], bool)
-    json.dumps(_jsonable(res), allow_nan=False)
+    json.dumps(jsonable(res), allow_nan=False)
 
 
 def test_timed_run_refuses_a_used_directory(tmp_path):
@@ -75,9 +75,9 @@ def test_table1_split_from_the_archive_alone(quick):
 
 def test_report_and_cli_wiring(quick):
     res, _work = quick
-    text = bs.format_report(_jsonable(res) | {"table1": None})
+    text = bs.format_report(jsonable(res) | {"table1": None})
     assert "speed-up" in text and "efficiency" in text
-    table1_only = {k: v for k, v in _jsonable(res).items() if k != "parallel"}
+    table1_only = {k: v for k, v in jsonable(res).items() if k != "parallel"}
     assert "Table I" in bs.format_report(table1_only)
     args = build_parser().parse_args(["bench", "study", "--quick", "--json"])
     assert args.func is bs.main_study and args.quick and args.json
