@@ -5,6 +5,7 @@ Public API (no I/O, no study files). See SPEC §1 for the model and its interpre
 
 from .collapsing import CollapseResult, CollapseSettings, collapse, flank_slope, spectral_peak
 from .compile import warm_up
+from .detection import DETECTOR_KINDS, AvalancheDetector, Detectors, DetectorSettings
 from .errors import EngineError, ParameterError, StepTooLarge, Unstable
 from .minimization import MinimizeResult, MinimizeSettings, minimize
 from .params import DYNAMICS, INTEGRATORS, ContactParams, RunParams
@@ -25,8 +26,6 @@ from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rat
 from .state import State, build_state
 from .tilting import (
     TILT_MODES,
-    AvalancheDetector,
-    DetectorSettings,
     TiltResult,
     TiltSettings,
     TiltStates,
@@ -35,6 +34,7 @@ from .tilting import (
 )
 
 __all__ = [
+    "DETECTOR_KINDS",
     "DYNAMICS",
     "INTEGRATORS",
     "METHODS",
@@ -47,6 +47,7 @@ __all__ = [
     "ContactParams",
     "Counters",
     "DetectorSettings",
+    "Detectors",
     "Energies",
     "EngineError",
     "MinimizeResult",

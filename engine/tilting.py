@@ -26,22 +26,24 @@ Three ways to tilt:
     relaxation): its final state is never a stable one, so stopping early cannot change the
     bracket.
 
-The avalanche detector (``AvalancheDetector``) is explicit and has four parameters:
-  - displacement d* (in units of r_g) and min_fraction f*: an avalanche is f* of the mobile
-    elements (at least ``min_elements``) each displaced more than d* r_g from a reference;
-  - window T_w [time] (ramp): the reference is the configuration T_w earlier, so it follows
-    the slow elastic creep of a loaded pile (creep at speed v moves v T_w, far below d* r_g),
-    while a slipping block or a flowing layer moves d* r_g within T_w. In 'steps' the reference
-    is the configuration at the start of the step.
-A step relaxes until the pile is macroscopically at rest: fewer than the detector's element
-count faster than rest_vmax and the mean kinetic energy below rest_ke, held for ``hold``, or until
-relax_max. With ``moving_at_cap`` set, a step in which at least that many elements still move
-faster than rest_vmax when relax_max runs out also counts as failed ('moving_at_cap'); by default
-it does not (slow creep is not an avalanche), but the angle where it first happens is recorded.
-The detector is checked every ``check_every`` time units and
-the case stops at the first detection. Besides theta_s the result records the onset angle of the
-last uninterrupted stretch in which the fastest element exceeded ``speed`` (a kinetic-energy
-signal that tells how early the motion that became the avalanche began).
+Detectors (``engine.detection``): 'surface' (the default: surface grains covering L* r_g of the
+free surface moved by more than d*_s r_g) and 'fraction' (f* of all elements moved by more than
+d* r_g). Both are checked on every check of the same tilt against the same reference (the start
+of the increment or step; the ramp: the configuration ``window`` earlier); ``detector.kind``
+decides theta_s; with ``detector.record_all`` the tilt goes on until the other has fired too,
+so ``theta_surface`` and ``theta_fraction`` come from one tilt path. After a detector fires
+and another is still pending, the tilt goes on from where the failing increment ends ('aqs':
+the next minimum; 'steps': the relaxation runs on to rest or relax_max), as a solo run of the
+pending detector would, for which that increment held.
+A step relaxes until the pile is macroscopically at rest: fewer than the 'fraction' detector's
+element count faster than rest_vmax and the mean kinetic energy below rest_ke, held for
+``hold``, or until relax_max. With ``moving_at_cap`` set, a step in which at least that many
+elements still move faster than rest_vmax when relax_max runs out also counts as failed
+('moving_at_cap') for every pending detector; by default it does not (slow creep is not an
+avalanche), but the angle where it first happens is recorded. The detectors are checked every
+``check_every`` time units. Besides theta_s the result records the onset angle of the last
+uninterrupted stretch in which the fastest element exceeded ``speed`` (a kinetic-energy signal
+that tells how early the motion that became the avalanche began).
 """
 
 from __future__ import annotations
@@ -49,13 +51,13 @@ from __future__ import annotations
 import math
 import time as _time
 import typing
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .detection import Detectors, DetectorSettings
 from .errors import ParameterError
 from .minimization import MinimizeResult, MinimizeSettings, minimize
 from .params import ContactParams, RunParams, check_choices, check_positive, param
@@ -66,39 +68,6 @@ from .state import State
 
 TiltMode = Literal["ramp", "steps", "aqs"]
 TILT_MODES: tuple[str, ...] = typing.get_args(TiltMode)
-
-
-@dataclass(frozen=True)
-class DetectorSettings:
-    """Avalanche detector parameters (module docstring).
-
-    Attributes:
-        displacement: d*, displacement threshold in units of r_g [1].
-        min_fraction: f*, fraction of mobile elements that must exceed it [1].
-        min_elements: and at least this many elements [1].
-        window: T_w, look-back time of the ramp reference [time].
-        speed: speed threshold of the onset signal [length/time].
-        check_every: detector interval [time].
-        moving_at_cap: also fail a quasi-static step that still has the detector's element
-            count moving faster than rest_vmax when relax_max runs out.
-    """
-
-    displacement: float = param(0.25, "1", "avalanche displacement threshold, in r_g")
-    min_fraction: float = param(0.02, "1", "fraction of elements beyond the threshold")
-    min_elements: int = param(3, "1", "least number of elements beyond the threshold")
-    window: float = param(50.0, "time", "look-back time of the ramp reference")
-    speed: float = param(1e-4, "length/time", "speed threshold of the onset signal")
-    check_every: float = param(5.0, "time", "detector interval")
-    moving_at_cap: bool = param(False, "1", "fail a step still moving at relax_max")
-
-    def __post_init__(self) -> None:
-        own = "DetectorSettings"
-        check_positive(self, "displacement", "min_fraction", "window", "speed", "check_every")
-        if self.min_fraction > 1:
-            raise ParameterError(own, "min_fraction", self.min_fraction, "(0, 1]")
-        if self.window < self.check_every:
-            raise ParameterError(own, "window", self.window,
-                                 f">= check_every = {self.check_every!r}")
 
 
 @dataclass(frozen=True)
@@ -149,7 +118,11 @@ class TiltSettings:
 class TiltResult:
     """What the tilt protocol found (archived per case).
 
-    Besides theta_s (the detector's answer) it keeps a history, one row per quasi-static step,
+    theta_s is the answer of the detector ``detector.kind`` names; theta_surface and
+    theta_fraction are each detector's first firing on the same tilt (nan: not by max_angle,
+    or not looked for without ``record_all``). theta_stable, theta_onset, reason, n_moved,
+    fraction_moved, where_x, where_y and surface_length_moved describe theta_s's event.
+    Besides theta_s it keeps a history, one row per quasi-static step,
     per ramp check or per 'aqs' minimisation (in the order tried: the coarse increments, then the
     bisection trials), from which other definitions of Theta_s can be read off the same run
     (they are valid up to the angle where the run stopped).
@@ -175,6 +148,12 @@ class TiltResult:
     theta_fail: float = field(
         metadata=_meta("degree", "angle of the failing increment (aqs: upper end of the bracket)")
     )
+    theta_surface: float = field(
+        metadata=_meta("degree", "first angle the surface detector fired")
+    )
+    theta_fraction: float = field(
+        metadata=_meta("degree", "first angle the fraction detector fired")
+    )
     theta_cumulative: float = field(
         metadata=_meta("degree", "first angle with the threshold displacement from the start")
     )
@@ -184,10 +163,21 @@ class TiltResult:
     theta_moving: float = field(
         metadata=_meta("degree", "first angle with the element count still moving (rest_vmax)")
     )
-    n_moved: int = field(metadata=_meta("1", "elements displaced beyond the threshold"))
+    n_moved: int = field(
+        metadata=_meta("1", "elements displaced beyond the fraction detector's threshold")
+    )
     fraction_moved: float = field(metadata=_meta("1", "fraction of elements displaced"))
     where_x: float = field(metadata=_meta("length", "mean x of the displaced elements"))
     where_y: float = field(metadata=_meta("length", "mean y of the displaced elements"))
+    surface_length_moved: float = field(
+        metadata=_meta("1", "surface length covered by the moved surface grains, in r_g")
+    )
+    surface_length_total: float = field(
+        metadata=_meta("1", "surface length of the surface detector's grains, in r_g")
+    )
+    n_surface_grains: int = field(
+        metadata=_meta("1", "grains the surface detector watches")
+    )
     reason: str = field(
         metadata=_meta("", "what fired: displacement, moving_at_cap, not_converged, max_angle")
     )
@@ -197,6 +187,9 @@ class TiltResult:
     )
     history_fraction_small: NDArray[np.float64] = field(
         metadata=_meta("1", "fraction displaced beyond a quarter of the threshold")
+    )
+    history_surface_length: NDArray[np.float64] = field(
+        metadata=_meta("1", "surface length moved beyond the surface threshold, in r_g")
     )
     history_moving: NDArray[np.float64] = field(
         metadata=_meta("1", "fraction of elements faster than rest_vmax")
@@ -224,68 +217,6 @@ class TiltResult:
     tilt_wall_time: float = field(metadata=_meta("s", "wall-clock time of the tilt"))
 
 
-class AvalancheDetector:
-    """Displacement detector with a look-back reference (module docstring).
-
-    Args:
-        settings: thresholds and window.
-        radius: r_g [length].
-        n_mobile: number of mobile elements.
-    """
-
-    def __init__(self, settings: DetectorSettings, radius: float, n_mobile: int) -> None:
-        self.settings = settings
-        self.limit = settings.displacement * radius
-        self.need = max(int(settings.min_elements), math.ceil(settings.min_fraction * n_mobile))
-        self.n_mobile = n_mobile
-        depth = max(1, round(settings.window / settings.check_every))
-        self._history: deque[NDArray[np.float64]] = deque(maxlen=depth + 1)
-        self.moved: NDArray[np.bool_] = np.zeros(n_mobile, dtype=bool)
-        self.distance: NDArray[np.float64] = np.zeros(n_mobile)
-        self.start: NDArray[np.float64] | None = None
-
-    def _distance(self, pos: NDArray[np.float64], reference: NDArray[np.float64]
-                  ) -> NDArray[np.float64]:
-        d = pos[: self.n_mobile] - reference
-        return np.hypot(d[:, 0], d[:, 1])
-
-    def cumulative(self, pos: NDArray[np.float64]) -> bool:
-        """True when enough elements moved beyond the limit since the first reset."""
-        if self.start is None:
-            return False
-        return int(np.count_nonzero(self._distance(pos, self.start) > self.limit)) >= self.need
-
-    def reset(self, pos: NDArray[np.float64]) -> None:
-        """Start over with ``pos`` as the only reference."""
-        self._history.clear()
-        self._history.append(pos[: self.n_mobile].copy())
-        self.moved[:] = False
-        self.distance[:] = 0.0
-        if self.start is None:
-            self.start = pos[: self.n_mobile].copy()
-
-    def displaced(self, pos: NDArray[np.float64], reference: NDArray[np.float64]) -> bool:
-        """Mark elements displaced beyond the limit from ``reference``; True if enough are."""
-        self.distance = self._distance(pos, reference)
-        self.moved = self.distance > self.limit
-        return int(self.moved.sum()) >= self.need
-
-    def update(self, pos: NDArray[np.float64]) -> bool:
-        """Compare with the oldest configuration in the window, then store ``pos``."""
-        if not self._history:
-            self.reset(pos)
-            return False
-        fired = self.displaced(pos, self._history[0])
-        self._history.append(pos[: self.n_mobile].copy())
-        return fired
-
-    def fractions(self) -> tuple[float, float]:
-        """Fractions displaced beyond the limit and beyond a quarter of it, at the last check."""
-        n = max(1, self.n_mobile)
-        return (float(np.count_nonzero(self.distance > self.limit)) / n,
-                float(np.count_nonzero(self.distance > 0.25 * self.limit)) / n)
-
-
 def _lowest(current: float, theta: float) -> float:
     """The smaller angle of the two, nan counting as none (monotone tilts: the first one)."""
     return theta if math.isnan(current) or theta < current else current
@@ -294,7 +225,7 @@ def _lowest(current: float, theta: float) -> float:
 class _History:
     """Rows of the tilt history and the (smallest) angles at which secondary criteria held."""
 
-    n_columns = 7
+    n_columns = 8
 
     def __init__(self, need: int, n_mobile: int) -> None:
         self.rows: list[tuple[float, ...]] = []
@@ -304,29 +235,30 @@ class _History:
         self.moving = math.nan
         self.evaluations = 0  # force evaluations counted so far (rows report the difference)
 
-    def add(self, theta: float, det: AvalancheDetector, sim: Simulation, rest_vmax: float,
+    def add(self, theta: float, det: Detectors, sim: Simulation, rest_vmax: float,
             moving_counts: bool = True) -> None:
-        moving = sim.count_faster(rest_vmax) / max(1, det.n_mobile)
+        moving = sim.count_faster(rest_vmax) / max(1, det.fraction.n_mobile)
         steps = sim.counters.steps
         self._row(theta, det, sim, moving, sim.kinetic_per_element(), steps - self.evaluations,
                   math.nan, moving_counts and moving >= self.need_fraction)
         self.evaluations = steps
 
-    def add_minimum(self, theta: float, det: AvalancheDetector, sim: Simulation,
+    def add_minimum(self, theta: float, det: Detectors, sim: Simulation,
                     res: MinimizeResult) -> None:
         """A row for an 'aqs' minimisation (no velocities: moving and ke are 0)."""
         self._row(theta, det, sim, 0.0, 0.0, res.force_evaluations, res.residual,
                   not res.converged and res.status != "stopped")
 
-    def _row(self, theta: float, det: AvalancheDetector, sim: Simulation, moving: float,
+    def _row(self, theta: float, det: Detectors, sim: Simulation, moving: float,
              ke: float, evaluations: float, residual: float, moving_held: bool) -> None:
-        big, small = det.fractions()
-        self.rows.append((theta, big, small, moving, ke, float(evaluations), residual))
+        big, small = det.fraction.fractions()
+        self.rows.append((theta, big, small, det.surface.covered, moving, ke, float(evaluations),
+                          residual))
         if small >= self.need_fraction:
             self.small = _lowest(self.small, theta)
         if moving_held:
             self.moving = _lowest(self.moving, theta)
-        if det.cumulative(sim.state.pos):
+        if det.fraction.cumulative(sim.state.pos):
             self.cumulative = _lowest(self.cumulative, theta)
 
     def arrays(self) -> list[NDArray[np.float64]]:
@@ -336,13 +268,41 @@ class _History:
 
 @dataclass
 class _Work:
-    """What an outcome adds to the result besides the angles (aqs: the minimiser's work)."""
+    """What the tilt adds to the result besides the detectors' angles: the minimiser's work
+    ('aqs') and the event of theta_s (the decisive detector's firing)."""
 
     minimizations: int = 0
     iterations: int = 0
     evaluations: int = 0
     not_converged: int = 0
-    before: State | None = None  # the pile at theta_stable (TiltStates.before)
+    before: State | None = None  # the pile at the decisive detector's theta_stable
+    after: State | None = None  # the pile at the end of the check or trial that fired it
+    stable: float = 0.0  # theta_stable [degree]
+    onset: float = math.nan  # ramp: onset of the decisive event [degree]
+    n_moved: int = 0
+    where_x: float = math.nan
+    where_y: float = math.nan
+    surface_moved: float = 0.0  # [r_g]
+
+    def fired(self, det: Detectors, kinds: tuple[str, ...], theta: float, reason: str,
+              state: State) -> None:
+        """Record that ``kinds`` fired at ``theta``; the event of theta_s if the decisive
+        detector is among them (the detectors' marks are those of this check)."""
+        if det.decisive in kinds and math.isnan(det.theta[det.decisive]):
+            moved = det.fraction.moved
+            pos = state.pos[: state.n_mobile]
+            self.after = state.copy()
+            self.n_moved = int(moved.sum())
+            self.where_x = float(pos[moved, 0].mean()) if self.n_moved else math.nan
+            self.where_y = float(pos[moved, 1].mean()) if self.n_moved else math.nan
+            self.surface_moved = det.surface.covered
+        det.record(kinds, theta, reason)
+
+    def held(self, det: Detectors, theta: float, state: State) -> None:
+        """The pile held at ``theta`` for the decisive detector (still pending)."""
+        if math.isnan(det.theta[det.decisive]):
+            self.stable = theta
+            self.before = state.copy()
 
 
 @dataclass(frozen=True)
@@ -353,8 +313,9 @@ class TiltStates:
         before: the pile at ``theta_stable``: 'steps', the state the last held step ended in
             (the start of the failing step); 'aqs', the stable minimum the failing trial started
             from; 'ramp', the state at the check before the detection.
-        after: the pile when the detector fired ('aqs': where the failing minimisation stopped,
-            which is on the way to the next minimum, not at it), or at max_angle.
+        after: the pile at the end of the check, step or trial in which the deciding detector
+            fired ('aqs': where the failing minimisation stopped — at the next minimum when
+            another detector was still pending, else on the way to it), or at max_angle.
     """
 
     before: State
@@ -388,44 +349,56 @@ def tilt_run(
     state = packing.state.copy()
     state.gravity_angle = 0.0
     sim = Simulation(state, contact, run)
-    det = AvalancheDetector(settings.detector, contact.radius, state.n_mobile)
-    hist = _History(det.need, state.n_mobile)
     t0 = _time.perf_counter()
     time0 = state.time
     work = _Work()
-    if settings.mode == "ramp":
-        theta_s, found, theta_onset, theta_stable, reason = _ramp(sim, det, hist, settings,
-                                                                  work)
-    elif settings.mode == "aqs":
-        theta_s, found, theta_onset, theta_stable, reason = _aqs(sim, det, hist, settings, work)
+    if settings.mode == "aqs":
+        # the surface is read off the minimum at theta = 0, where the tilt starts
+        _aqs_start(sim, settings, work)
+        det = Detectors(settings.detector, contact.radius, state)
+        hist = _History(det.fraction.need, state.n_mobile)
+        _aqs(sim, det, hist, settings, work)
     else:
-        theta_s, found, theta_onset, theta_stable, reason = _steps(sim, det, hist, settings,
-                                                                   work)
+        det = Detectors(settings.detector, contact.radius, state)
+        hist = _History(det.fraction.need, state.n_mobile)
+        (_ramp if settings.mode == "ramp" else _steps)(sim, det, hist, settings, work)
     state = sim.state  # 'aqs' restores copies into it; the object stays the same
-    moved = det.moved
-    pos = state.pos[: state.n_mobile]
-    n_moved = int(moved.sum()) if found else 0
-    h_theta, h_big, h_small, h_moving, h_ke, h_evals, h_residual = hist.arrays()
+    theta_s = det.theta[det.decisive]
+    found = not math.isnan(theta_s)
+    if not found:
+        work.stable = math.degrees(state.gravity_angle) if settings.mode == "ramp" else (
+            work.stable)
+    h_theta, h_big, h_small, h_surf, h_moving, h_ke, h_evals, h_residual = hist.arrays()
     steps = work.evaluations if settings.mode == "aqs" else int(sim.counters.steps)
+    n_moved = work.n_moved if found else 0
     states = TiltStates(before=work.before if work.before is not None else state.copy(),
-                        after=state.copy())
+                        after=work.after if work.after is not None else state.copy())
+    onset = theta_s
+    if settings.mode == "ramp" and found and not math.isnan(work.onset):
+        onset = work.onset
     return TiltResult(
         theta_s=theta_s,
         found=int(found),
-        theta_onset=theta_onset,
-        theta_stable=theta_stable,
+        theta_onset=onset,
+        theta_stable=work.stable,
         theta_fail=theta_s,
+        theta_surface=det.theta["surface"],
+        theta_fraction=det.theta["fraction"],
         theta_cumulative=hist.cumulative,
         theta_small=hist.small,
         theta_moving=hist.moving,
         n_moved=n_moved,
         fraction_moved=n_moved / max(1, state.n_mobile),
-        where_x=float(pos[moved, 0].mean()) if n_moved else math.nan,
-        where_y=float(pos[moved, 1].mean()) if n_moved else math.nan,
-        reason=reason,
+        where_x=work.where_x if found else math.nan,
+        where_y=work.where_y if found else math.nan,
+        surface_length_moved=work.surface_moved if found else 0.0,
+        surface_length_total=det.surface.total,
+        n_surface_grains=int(det.surface.grains.shape[0]),
+        reason=det.reason[det.decisive],
         history_theta=h_theta,
         history_fraction=h_big,
         history_fraction_small=h_small,
+        history_surface_length=h_surf,
         history_moving=h_moving,
         history_ke=h_ke,
         history_evaluations=h_evals,
@@ -441,80 +414,79 @@ def tilt_run(
     ), states
 
 
-Outcome = tuple[float, bool, float, float, str]
-
-
-def _ramp(sim: Simulation, det: AvalancheDetector, hist: _History,
-          settings: TiltSettings, work: _Work) -> Outcome:
+def _ramp(sim: Simulation, det: Detectors, hist: _History, settings: TiltSettings,
+          work: _Work) -> None:
     s = sim.state
     ds = settings.detector
     rest_vmax = settings.rest.rest_vmax
     every = max(1, round(ds.check_every / sim.run_params.dt))
     sim.gravity_rate = math.radians(settings.rate)
-    det.reset(s.pos)
+    det.fraction.reset(s.pos)
     onset = math.nan
     theta_max = math.radians(settings.max_angle)
-    while s.gravity_angle < theta_max:
-        theta_before = s.gravity_angle
-        work.before = s.copy()
+    while s.gravity_angle < theta_max and not det.done():
+        theta_before = math.degrees(s.gravity_angle)
+        work.held(det, theta_before, s)
         sim.run(every)
         fast = sim.max_speed() > ds.speed
         if fast and math.isnan(onset):
-            onset = math.degrees(theta_before)
+            onset = theta_before
         elif not fast:
             onset = math.nan
-        fired = det.update(s.pos)
+        fired = det.check(s.pos, det.fraction.reference())
+        det.fraction.push(s.pos)
         theta = math.degrees(s.gravity_angle)
         hist.add(theta, det, sim, rest_vmax)
         if fired:
-            return theta, True, onset if onset == onset else theta, math.degrees(theta_before), (
-                "displacement")
-    return math.nan, False, math.nan, math.degrees(s.gravity_angle), "max_angle"
+            if det.decisive in fired and math.isnan(det.theta[det.decisive]):
+                work.onset = onset
+            work.fired(det, fired, theta, "displacement", s)
 
 
-def _steps(sim: Simulation, det: AvalancheDetector, hist: _History,
-           settings: TiltSettings, work: _Work) -> Outcome:
+def _steps(sim: Simulation, det: Detectors, hist: _History, settings: TiltSettings,
+           work: _Work) -> None:
     s = sim.state
     ds = settings.detector
     rest = settings.rest
     every = max(1, round(ds.check_every / sim.run_params.dt))
     need_hold = max(1, math.ceil(rest.hold / ds.check_every))
     n_checks = max(1, math.ceil(settings.relax_max / ds.check_every))
+    need = det.fraction.need
     k = 0
-    stable = 0.0
-    det.reset(s.pos)
-    work.before = s.copy()
-    while True:
+    work.held(det, 0.0, s)
+    while not det.done():
         k += 1
         theta = k * settings.step
         if theta > settings.max_angle + 1e-9:
-            return math.nan, False, math.nan, stable, "max_angle"
+            return
         s.gravity_angle = math.radians(theta)
         sim.reset_energy_reference()
         ref = s.pos[: s.n_mobile].copy()
+        pending = set(det.pending())
+        fired: set[str] = set()
         held = 0
-        fired = False
         capped = True
         for _ in range(n_checks):
             sim.run(every)
-            if det.displaced(s.pos, ref):
-                fired = True
+            fired.update(det.check(s.pos, ref))
+            if fired >= pending:
+                capped = False
                 break
             # macroscopic rest: fewer elements moving than an avalanche needs (a lone creeping
             # surface grain does not keep the pile "moving")
-            quiet = sim.count_faster(rest.rest_vmax) < det.need
+            quiet = sim.count_faster(rest.rest_vmax) < need
             held = held + 1 if quiet and sim.kinetic_per_element() < rest.rest_ke else 0
             if held >= need_hold:
                 capped = False
                 break
-        hist.add(theta, det, sim, rest.rest_vmax, moving_counts=capped or fired)
+        det.check(s.pos, ref)  # the marks of the step's end, for the history and the event
+        hist.add(theta, det, sim, rest.rest_vmax, moving_counts=capped or bool(fired))
         work.not_converged += int(capped and not fired)
         if fired:
-            return theta, True, theta, stable, "displacement"
-        if capped and ds.moving_at_cap and sim.count_faster(rest.rest_vmax) >= det.need:
-            return theta, True, theta, stable, "moving_at_cap"
-        stable = theta
-        work.before = s.copy()
+            work.fired(det, tuple(sorted(fired)), theta, "displacement", s)
+        if capped and ds.moving_at_cap and sim.count_faster(rest.rest_vmax) >= need:
+            work.fired(det, det.pending(), theta, "moving_at_cap", s)
+        work.held(det, theta, s)
 
 
 def _restore(state: State, saved: State, sim: Simulation) -> None:
@@ -531,57 +503,79 @@ def _restore(state: State, saved: State, sim: Simulation) -> None:
 GROW_AFTER = 2
 
 
-def _aqs(sim: Simulation, det: AvalancheDetector, hist: _History, settings: TiltSettings,
-         work: _Work) -> Outcome:
+def _aqs_start(sim: Simulation, settings: TiltSettings, work: _Work) -> None:
+    """The start of an 'aqs' tilt: the minimum nearest the prepared pile, at theta = 0."""
+    sim.state.gravity_angle = 0.0
+    res = minimize(sim, settings.minimize)
+    work.minimizations += 1
+    work.iterations += res.iterations
+    work.evaluations += res.force_evaluations
+    work.not_converged += int(not res.converged)
+
+
+def _aqs(sim: Simulation, det: Detectors, hist: _History, settings: TiltSettings,
+         work: _Work) -> None:
     """Athermal quasi-static tilt: increments from the last stable minimum, halved on a
     failure until a failure is seen within ``bisection_tolerance`` (module docstring)."""
     s = sim.state
     ms = settings.minimize
     n = s.n_mobile
 
-    def trial(theta: float) -> tuple[bool, bool, MinimizeResult]:
+    def trial(theta: float) -> tuple[bool, tuple[str, ...], MinimizeResult]:
         s.gravity_angle = math.radians(theta)
         ref = s.pos[:n].copy()
-        res = minimize(sim, ms, until=lambda _sim: det.displaced(s.pos, ref))
-        fired = det.displaced(s.pos, ref)
+        pending = set(det.pending())
+        fired: set[str] = set()
+
+        def until(_sim: Simulation) -> bool:
+            # stop once every pending detector has fired at some check: the rest of the
+            # minimisation cannot make them un-fire
+            fired.update(det.check(s.pos, ref))
+            return fired >= pending
+
+        res = minimize(sim, ms, until=until)
+        fired.update(det.check(s.pos, ref))  # the final state: the marks of the history row
         work.minimizations += 1
         work.iterations += res.iterations
         work.evaluations += res.force_evaluations
         work.not_converged += int(not res.converged and not fired)
-        return not fired and res.converged, fired, res
+        return not fired and res.converged, tuple(sorted(fired)), res
 
-    s.gravity_angle = 0.0
-    res0 = minimize(sim, ms)  # the start: the minimum nearest the prepared pile
-    work.minimizations += 1
-    work.iterations += res0.iterations
-    work.evaluations += res0.force_evaluations
-    work.not_converged += int(not res0.converged)
-    det.reset(s.pos)
-    work.before = s.copy()
+    det.fraction.reset(s.pos)
+    work.held(det, 0.0, s)
     stable = 0.0
+    saved = s.copy()
     increment = settings.coarse_step
     held_in_a_row = 0
     tol = settings.bisection_tolerance
-    while stable < settings.max_angle - 1e-9:
+    while stable < settings.max_angle - 1e-9 and not det.done():
         theta = min(stable + increment, settings.max_angle)
         held, fired, res = trial(theta)
         hist.add_minimum(theta, det, sim, res)
-        if held:
-            stable = theta
-            work.before = s.copy()
-            held_in_a_row += 1
-            if held_in_a_row >= GROW_AFTER and increment < settings.coarse_step:
-                increment = min(2.0 * increment, settings.coarse_step)
-                held_in_a_row = 0
+        if not held and theta - stable > tol + 1e-9:
+            # a failure after a longer increment is not yet a failure of the pile: the
+            # increment may have jumped over rearrangements that smaller ones pass (or pass
+            # below the detector's threshold one at a time). Back to the stable minimum, half
+            # the increment.
+            _restore(s, saved, sim)
+            increment *= 0.5
+            held_in_a_row = 0
             continue
-        if theta - stable <= tol + 1e-9:
-            # a failure from the stable minimum at most tol below: the bracket, both ends on one
-            # path (the state is the failing trial's, det.moved what it moved)
-            return theta, True, theta, stable, "displacement" if fired else "not_converged"
-        # a failure after a longer increment is not yet a failure of the pile: the increment
-        # may have jumped over rearrangements that smaller ones pass (or pass below the
-        # detector's threshold one at a time). Back to the stable minimum, half the increment.
-        _restore(s, work.before, sim)
-        increment *= 0.5
-        held_in_a_row = 0
-    return math.nan, False, math.nan, stable, "max_angle"
+        if not held:
+            # a failure from the stable minimum at most tol below: the bracket, both ends on
+            # one path, for the detectors that fired (all pending ones when the minimiser ran
+            # out: only a verified minimum is stable)
+            work.fired(det, fired or det.pending(), theta,
+                       "displacement" if fired else "not_converged", s)
+            if det.done():
+                return
+            # another detector is pending: go on from where this increment ended, as its solo
+            # run would, for which the increment held ('trial' only stops early once every
+            # pending detector fired, so this is the next minimum, or the minimiser's cap)
+        stable = theta
+        saved = s.copy()
+        work.held(det, theta, s)
+        held_in_a_row += 1
+        if held_in_a_row >= GROW_AFTER and increment < settings.coarse_step:
+            increment = min(2.0 * increment, settings.coarse_step)
+            held_in_a_row = 0

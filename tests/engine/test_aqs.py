@@ -43,7 +43,8 @@ from engine.scene import floor_level, wall_elements
 
 MONOMER = linear_nmer(1, 0.8)
 R_G = 0.4
-ONE_GRAIN = DetectorSettings(min_elements=1, min_fraction=1e-9)  # one grain moved r_g/4 fails
+# the 'fraction' detector with one grain moved r_g/4 failing (the surface detector: its own test)
+ONE_GRAIN = DetectorSettings(kind="fraction", min_elements=1, min_fraction=1e-9, record_all=False)
 
 
 def _pocket(s: float) -> Packing:
@@ -110,10 +111,12 @@ _SCRIPT = textwrap.dedent(
     run = RunParams(parallel=True)
     pk = prepare(Box(width=6.4, height=10.0), linear_nmer(2, 0.8), run=run,
                  settings=PrepareSettings(method="lattice", n_elements=40), seed=0)
+    # both detectors; the 'fraction' one fires in this small box (its surface is wall-side)
     res = tilt(pk, run=run, settings=TiltSettings(mode="aqs", max_angle=60.0))
     np.savez(sys.argv[1], threads=numba.get_num_threads(), pos=pk.state.pos,
              angle=pk.state.angle, theta=res.history_theta, fraction=res.history_fraction,
-             evaluations=res.history_evaluations, theta_s=res.theta_s)
+             evaluations=res.history_evaluations, theta_s=res.theta_fraction,
+             theta_surface=res.theta_surface, covered=res.history_surface_length)
     """
 )
 
@@ -134,7 +137,8 @@ def test_aqs_result_is_identical_for_one_and_two_threads(tmp_path):
         assert proc.returncode == 0, proc.stderr[-3000:]
         out[threads] = np.load(path)
     assert int(out[1]["threads"]) == 1 and int(out[2]["threads"]) == 2
-    for key in ("pos", "angle", "theta", "fraction", "evaluations", "theta_s"):
+    for key in ("pos", "angle", "theta", "fraction", "evaluations", "theta_s", "theta_surface",
+                "covered"):
         assert np.array_equal(out[1][key], out[2][key]), key
     assert np.isfinite(out[1]["theta_s"])
 

@@ -25,6 +25,8 @@ from engine import (
 from engine.scene import floor_level, wall_elements
 
 MONOMER = linear_nmer(1, 0.8)
+# the detector of these tests: f* of all elements displaced by d* (engine.detection)
+FRACTION = DetectorSettings(kind="fraction", record_all=False)
 
 
 def _pocket_packing() -> Packing:
@@ -103,7 +105,8 @@ def test_crystal_starts_slipping_near_the_pocket_angle(small_pile):
     criterion fires later; the slip itself shows as a macroscopic number of elements still moving
     when a step's relaxation runs out (theta_moving).
     """
-    res = tilt(small_pile, settings=TiltSettings(mode="steps", step=1.0, max_angle=60.0))
+    res = tilt(small_pile, settings=TiltSettings(mode="steps", step=1.0, max_angle=60.0,
+                                                 detector=FRACTION))
     assert res.found == 1
     assert 26.0 <= res.theta_moving <= 32.0
     assert res.theta_moving < res.theta_s <= 60.0

@@ -99,7 +99,9 @@ ADDED_SINCE = (  # parameters added after 441300c, as payload paths
     "prepare.lattice_relax", "settings.rest.lattice_relax", "settings.coarse_step",
     "settings.bisection_tolerance", "settings.minimize", "model_run",
     "prepare.prep_integrator", "prepare.prep_dt_fraction", "settings.rest.prep_integrator",
-    "settings.rest.prep_dt_fraction",
+    "settings.rest.prep_dt_fraction", "settings.detector.kind",
+    "settings.detector.surface_displacement", "settings.detector.surface_length",
+    "settings.detector.wall_margin", "settings.detector.record_all",
 )
 
 
@@ -121,6 +123,7 @@ def test_case_spec_payload_is_the_payload_of_before(study, index, case, stage):
     # the tilt the quick study had then (it tilts by 'aqs' since)
     before = ("scene.prep_integrator=model",) + (
         ("protocol.mode=steps",) if study == "quick.toml" else ())
+    # (and the detector then: 'fraction', the only one; its added keys are left out above)
     c = load_study(REPO / "studies" / study, before).cases[index]
 
     def short(payload):
