@@ -37,6 +37,7 @@ Surface rule (free-surface layer, excluded from P_d).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,7 +50,8 @@ BOND_FACTOR = 1.5
 MAX_HOLE_CELLS = 10.0
 
 
-def readonly_array(a: NDArray) -> NDArray:
+def readonly_array(a: NDArray[Any]) -> NDArray[Any]:
+    """The array, contiguous and write-protected (results are frozen)."""
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
     return a
@@ -144,7 +146,8 @@ def delaunay_neighbors(
     )
 
 
-def near_planes(pos: NDArray[np.float64], planes: ArrayLike | None, reach: float) -> NDArray:
+def near_planes(pos: NDArray[np.float64], planes: ArrayLike | None, reach: float
+                ) -> NDArray[np.bool_]:
     """(n_elem,) bool: centre within ``reach`` of a flat wall n.x >= c (rows n_x, n_y, c)."""
     if planes is None:
         return np.zeros(pos.shape[0], dtype=bool)
@@ -152,7 +155,8 @@ def near_planes(pos: NDArray[np.float64], planes: ArrayLike | None, reach: float
     if pl.shape[0] == 0:
         return np.zeros(pos.shape[0], dtype=bool)
     dist = pos @ pl[:, :2].T - pl[:, 2]
-    return np.any(dist < reach, axis=1)
+    near: NDArray[np.bool_] = np.any(dist < reach, axis=1)
+    return near
 
 
 def free_surface(
