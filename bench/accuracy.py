@@ -73,6 +73,7 @@ from .common import (
     median,
     pareto_front,
     provenance,
+    reference_detector,
     scene_packing,
 )
 
@@ -324,7 +325,8 @@ def theta_s(packing: Any, integrator: str, dt: float, dtheta: float,
     with cpu_timer() as t:
         run = RunParams(dt=dt, integrator=cast("Integrator", integrator))
         r = tilt(packing, ContactParams(), run,
-                 TiltSettings(mode="steps", step=dtheta, max_angle=max_angle))
+                 TiltSettings(mode="steps", step=dtheta, max_angle=max_angle,
+                              detector=reference_detector()))
     return float(r.theta_s), t["cpu"], {"found": r.found, "reason": r.reason,
                                         "theta_stable": r.theta_stable,
                                         "element_steps": r.tilt_element_steps}

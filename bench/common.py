@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 if TYPE_CHECKING:  # the engine is imported where it is used (start-up time of `repose`)
+    from engine.detection import DetectorSettings
     from engine.params import Integrator
     from engine.preparation import Method
 
@@ -35,6 +36,16 @@ DIAMETER = 2.0 * RADIUS
 
 # small dense scenes: shape n -> (box width, box height) for ~100 elements on the lattice
 SMALL_BOX = (8.0, 14.0)
+
+
+def reference_detector(**overrides: Any) -> DetectorSettings:
+    """The detector every committed benchmark result was made with: 'fraction' (2 % of the
+    elements displaced by r_g/4), the tilt stopping at its answer. The surface detector is the
+    default since issue 12 (engine.detection); the benchmarks keep measuring what they measured.
+    """
+    from engine import DetectorSettings
+
+    return DetectorSettings(**{"kind": "fraction", "record_all": False, **overrides})
 
 
 def log_stderr(msg: str) -> None:

@@ -41,7 +41,15 @@ import numpy as np
 if TYPE_CHECKING:  # the engine is imported where it runs: `repose --help` stays light
     from engine.preparation import PrepIntegrator
 
-from .common import cpu_timer, emit, jsonable, log_stderr, median, provenance
+from .common import (
+    cpu_timer,
+    emit,
+    jsonable,
+    log_stderr,
+    median,
+    provenance,
+    reference_detector,
+)
 
 N_ELEMENTS = 705  # the paper's pile [elements]
 BOX = (20.0, 36.0)  # (width, height) [length]
@@ -92,7 +100,8 @@ def run_pile(n: int, seed: int, scheme: str) -> dict[str, Any]:
                      contact, model, settings, seed=seed)
     values, _meta = structure_variables(pk, contact.radius)
     with cpu_timer() as t_tilt:
-        res = tilt(pk, contact, model, TiltSettings(mode="steps", step=0.5))
+        res = tilt(pk, contact, model, TiltSettings(mode="steps", step=0.5,
+                                                    detector=reference_detector()))
     info = pk.info
     return {
         "key": pile_key(n, seed, scheme), "scheme": scheme, "n": n, "seed": seed,

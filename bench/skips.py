@@ -49,6 +49,7 @@ from .common import (
     log_stderr,
     median,
     provenance,
+    reference_detector,
     scene_packing,
 )
 
@@ -184,12 +185,13 @@ def skip_rotation(steps: int, reps: int) -> dict[str, Any]:
 
 def skip_tilt_stop(reps: int, dtheta: float, max_angle: float) -> dict[str, Any]:
     """Tilt stopping at the avalanche vs running to max_angle with a detector that never fires."""
-    from engine import ContactParams, DetectorSettings, RunParams, TiltSettings, tilt
+    from engine import ContactParams, RunParams, TiltSettings, tilt
 
     pk = scene_packing(1, "lattice", 150, (10.0, 16.0))
-    on_s = TiltSettings(mode="steps", step=dtheta, max_angle=max_angle)
+    on_s = TiltSettings(mode="steps", step=dtheta, max_angle=max_angle,
+                        detector=reference_detector())
     off_s = TiltSettings(mode="steps", step=dtheta, max_angle=max_angle,
-                         detector=DetectorSettings(displacement=1e9))
+                         detector=reference_detector(displacement=1e9))
     t_on, t_off = [], []
     r_on = r_off = None
     for _ in range(reps):
@@ -244,7 +246,7 @@ def skip_settle_stop(reps: int) -> dict[str, Any]:
         assert p_on is not None and p_off is not None
         m = p_on.state.n_mobile
         d = float(np.max(np.hypot(*(p_on.state.pos[:m] - p_off.state.pos[:m]).T)))
-        ts = TiltSettings(mode="steps", step=0.5)
+        ts = TiltSettings(mode="steps", step=0.5, detector=reference_detector())
         th_on = tilt(p_on, settings=ts).theta_s
         th_off = tilt(p_off, settings=ts).theta_s
         out[shape] = {"settle_time_skip": p_on.info.prep_time,
@@ -272,6 +274,9 @@ dt = 0.01
 [protocol]
 mode = "steps"
 step = 0.5
+[protocol.detector]
+kind = "fraction"
+record_all = false
 [outputs]
 structure = {structure}
 [grid]

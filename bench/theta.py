@@ -39,7 +39,16 @@ import numpy as np
 if TYPE_CHECKING:  # the engine is imported where it runs: `repose --help` stays light
     from engine.preparation import Method
 
-from .common import DIAMETER, cpu_timer, emit, jsonable, log_stderr, median, provenance
+from .common import (
+    DIAMETER,
+    cpu_timer,
+    emit,
+    jsonable,
+    log_stderr,
+    median,
+    provenance,
+    reference_detector,
+)
 
 REFERENCE_STEP = 0.5  # [degree] the reference protocol's increment (and the agreement bound)
 SHAPE_NAMES = {1: "monomer", 2: "dimer", 3: "trimer"}
@@ -86,16 +95,16 @@ def _history(result: Any) -> dict[str, list[float]]:
 
 def dynamics_until_fired(before: Any, theta: float, duration: float) -> float:
     """Damped dynamics (the model's, RunParams defaults) of ``before`` held at ``theta``
-    [degree]: the time [time] at which the default detector fires on the displacement from
+    [degree]: the time [time] at which the reference detector fires on the displacement from
     ``before``, or NaN when it has not within ``duration`` [time] (checked every 5 time
     units, as the reference protocol checks)."""
-    from engine import AvalancheDetector, ContactParams, DetectorSettings, RunParams, Simulation
+    from engine import AvalancheDetector, ContactParams, RunParams, Simulation
 
     state = before.copy()
     state.gravity_angle = math.radians(theta)
     contact, run = ContactParams(), RunParams()
     sim = Simulation(state, contact, run)
-    det = AvalancheDetector(DetectorSettings(), contact.radius, state.n_mobile)
+    det = AvalancheDetector(reference_detector(), contact.radius, state.n_mobile)
     ref = state.pos[: state.n_mobile].copy()
     every = round(5.0 / run.dt)
     for k in range(1, int(duration / 5.0) + 1):
@@ -111,7 +120,6 @@ def minimised_moves(before: Any, theta: float) -> int:
     from engine import (
         AvalancheDetector,
         ContactParams,
-        DetectorSettings,
         RunParams,
         Simulation,
         minimize,
@@ -123,7 +131,7 @@ def minimised_moves(before: Any, theta: float) -> int:
     sim = Simulation(state, contact, RunParams())
     ref = state.pos[: state.n_mobile].copy()
     minimize(sim)
-    det = AvalancheDetector(DetectorSettings(), contact.radius, state.n_mobile)
+    det = AvalancheDetector(reference_detector(), contact.radius, state.n_mobile)
     det.displaced(state.pos, ref)
     return int(det.moved.sum())
 
@@ -135,7 +143,6 @@ def one_pile(n: int, method: str, n_elements: int, seed: int, cache: str,
     from engine import (
         AvalancheDetector,
         ContactParams,
-        DetectorSettings,
         RunParams,
         TiltSettings,
         tilt_run,
@@ -147,10 +154,11 @@ def one_pile(n: int, method: str, n_elements: int, seed: int, cache: str,
                            "preparation": method, "seed": seed,
                            "n_mobile": int(pk.state.n_mobile), "prep_cpu_s": prep_cpu,
                            "detector_elements": AvalancheDetector(
-                               DetectorSettings(), contact.radius, pk.state.n_mobile).need}
+                               reference_detector(), contact.radius, pk.state.n_mobile).need}
     states = {}
-    for label, settings in (("reference", TiltSettings(mode="steps", step=REFERENCE_STEP)),
-                            ("aqs", TiltSettings(mode="aqs"))):
+    for label, settings in (("reference", TiltSettings(mode="steps", step=REFERENCE_STEP,
+                                                       detector=reference_detector())),
+                            ("aqs", TiltSettings(mode="aqs", detector=reference_detector()))):
         with cpu_timer() as t:
             res, states[label] = tilt_run(pk, contact, run, settings)
         rec[label] = {"cpu_s": t["cpu"], "wall_s": t["wall"], **_scalars(res),
