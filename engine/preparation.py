@@ -276,6 +276,14 @@ def _lattice_grains(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Centres and angles of n-mers tiled on free lattice sites (see module docstring)."""
     n = shape.n_elements
+    if n > 1:
+        # the grain's elements go on neighbouring sites: its bonds must be the lattice spacing
+        bond = np.hypot(*np.diff(shape.offsets, axis=0).T)
+        if not np.allclose(bond, 2.0 * radius, rtol=1e-9, atol=0.0):
+            raise ParameterError("PrepareSettings", "method", "lattice",
+                                 f"a grain of elements 2 r_g = {2 * radius:g} apart (the lattice "
+                                 f"spacing; this one: {float(bond.min()):g}); other grains: "
+                                 "'drop'")
     sites, index = lattice_sites(box, radius, y_max)
     free = np.ones(sites.shape[0], dtype=bool)
     coms: list[NDArray[np.float64]] = []

@@ -33,3 +33,15 @@ def test_choices_come_from_the_literal_types():
         typing.get_type_hints(engine.RunParams)["integrator"])
     assert choices(engine.RunParams, "dynamics") == DYNAMICS
     assert choices(engine.RunParams, "dt") == ()
+
+
+def test_lattice_refuses_a_grain_off_the_lattice_spacing():
+    """Elements of a grain go on neighbouring lattice sites (2 r_g apart): a dimer at 0.4 has no
+    lattice placement, and is refused rather than placed off the sites."""
+    from engine import Box, PrepareSettings, linear_nmer, prepare
+
+    with pytest.raises(ParameterError) as err:
+        prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4),
+                settings=PrepareSettings(method="lattice", n_elements=40))
+    assert (err.value.owner, err.value.name) == ("PrepareSettings", "method")
+    assert "0.8" in str(err.value) and "0.4" in str(err.value)

@@ -244,6 +244,11 @@ def check_spec(o: CaseSpec) -> None:
             f"r_g <= width / 4 = {inner / 4:g}: an element between the lined walls of a box "
             f"of width {inner:g}",
         )
+    if (o.prepare.method == "lattice" and o.aspect > 1
+            and not math.isclose(o.spacing, 2.0 * r, rel_tol=1e-9)):
+        raise KeyRefused("scene.spacing",
+                         f"2 r_g = {2 * r:g} with preparation = 'lattice' (the grains' elements "
+                         "sit on neighbouring lattice sites); other spacings: 'drop'")
     length = (o.aspect - 1) * o.spacing + 2.0 * r
     if length > inner - 2.0 * r:
         n_max = max(0, math.floor((inner - 4.0 * r) / o.spacing + 1e-9) + 1)

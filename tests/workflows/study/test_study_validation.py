@@ -313,3 +313,12 @@ def test_a_study_file_that_is_not_utf8_is_named(tmp_path):
         load_study(f)
     msg = str(info.value.errors[0])
     assert msg.startswith(f"{f}: (file)") and "UTF-8" in msg and "b'\\xe9'" in msg
+
+
+def test_lattice_needs_the_lattice_spacing():
+    text = BASE.replace("n_elements = 40", "n_elements = 40\naspect = 2\nspacing = 0.4")
+    assert one(text) == (
+        "s.toml: scene.spacing = 0.4 — allowed: 2 r_g = 0.8 with preparation = 'lattice' (the "
+        "grains' elements sit on neighbouring lattice sites); other spacings: 'drop'")
+    drop = loads_study(text.replace('"lattice"', '"drop"'), file="s.toml")
+    assert drop.cases[0].spec.spacing == 0.4
