@@ -40,7 +40,7 @@ def test_lattice_refuses_a_grain_off_the_lattice_spacing():
     lattice placement, and is refused rather than placed off the sites."""
     from engine import Box, PrepareSettings, linear_nmer, prepare
 
-    with pytest.raises(ParameterError) as err:
+    with pytest.raises(engine.ParameterError) as err:
         prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4),
                 settings=PrepareSettings(method="lattice", n_elements=40))
     assert (err.value.owner, err.value.name) == ("PrepareSettings", "method")
