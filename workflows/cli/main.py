@@ -262,6 +262,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
         ds[args.var].attrs = full[args.var].attrs
     if args.kind == "phase":
         ax = plots.phase_diagram(ds, args.x, args.y, args.var)
+    elif args.x == "aspect_ratio":  # derived from the aspect and spacing axes (plots.aspect)
+        from ..plots import aspect
+
+        others = [(label, select(o, _where(args.where_with)))
+                  for label, o in aspect.open_others(args.with_)]
+        ax = aspect.against_aspect_ratio(ds, args.var, others=others,
+                                         reference=_reference(args.ref, args.paper, args.var))
     else:
         ax = plots.against_axis(ds, args.x, args.var, hue=args.hue,
                                 reference=_reference(args.ref, args.paper, args.var))
@@ -490,7 +497,8 @@ def build_parser() -> argparse.ArgumentParser:
                        ("line", "a variable against one axis with error bars")):
         k = psub.add_parser(kind, help=text)
         k.add_argument("archive")
-        k.add_argument("--x", required=True, help="axis along x")
+        k.add_argument("--x", required=True, help="axis along x (line: also aspect_ratio, "
+                       "1 + (n - 1) spacing / 2 r_g from the aspect and spacing axes)")
         if kind == "phase":
             k.add_argument("--y", required=True, help="axis along y")
         else:
@@ -499,6 +507,11 @@ def build_parser() -> argparse.ArgumentParser:
                            help="reference values drawn as stars")
             k.add_argument("--paper", action="store_true",
                            help="draw the paper's Table I values of the variable as stars")
+            k.add_argument("--with", dest="with_", action="append", default=[],
+                           metavar="ARCHIVE", help="--x aspect_ratio: add the lines of another "
+                           "archive (one per value of its remaining axis)")
+            k.add_argument("--where-with", action="append", default=[], metavar="AXIS=VALUE",
+                           help="selection of the --with archives")
         k.add_argument("--var", default="theta_s", help="variable (default theta_s)")
         k.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
         k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",

@@ -69,6 +69,8 @@ DISPLAY: dict[str, tuple[str, float, str | None]] = {
     "theta_onset": ("Θonset", 1.0, None),
     "theta_stable": ("Θstable", 1.0, None),
     "theta_fail": ("Θfail", 1.0, None),
+    "theta_surface": ("Θs (surface)", 1.0, None),
+    "theta_fraction": ("Θs (fraction)", 1.0, None),
     "theta_r": ("Θr", 1.0, None),
     "p_d": ("P_d", 100.0, "%"),
     "p_d_bulk": ("P_d (bulk)", 100.0, "%"),
