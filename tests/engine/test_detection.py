@@ -155,24 +155,30 @@ def test_default_detector_reads_the_pocket_angle():
     assert res.n_surface_grains == 1
 
 
-def test_one_tilt_records_both_definitions():
+@pytest.mark.parametrize("mode", ["aqs", "steps"])
+def test_one_tilt_records_both_definitions(mode):
     """kind = 'surface' with record_all: theta_s is the surface detector's, the tilt goes on to
     the fraction detector's angle, and the history holds the moved surface length per row."""
     pk = prepare(Box(width=12.8, height=12.0), linear_nmer(2, 2 * R_G),
                  settings=PrepareSettings(method="drop", n_elements=120), seed=3)
-    both = tilt(pk, settings=TiltSettings(max_angle=60.0))
+    tilt_settings = {"mode": mode, "step": 1.0, "max_angle": 60.0}
+    both = tilt(pk, settings=TiltSettings(**tilt_settings))
     assert both.theta_s == both.theta_surface
     assert math.isfinite(both.theta_surface) and math.isfinite(both.theta_fraction)
     assert both.history_surface_length.shape == both.history_theta.shape
     fired = both.history_theta[both.history_surface_length >= 10.0 - 1e-9]
     assert both.theta_surface in fired
-    alone = tilt(pk, settings=TiltSettings(max_angle=60.0,
-                                           detector=DetectorSettings(record_all=False)))
-    assert math.isnan(alone.theta_fraction)
-    assert alone.history_theta[-1] == alone.theta_s  # it stops at its own answer
-    fraction = tilt(pk, settings=TiltSettings(max_angle=60.0, detector=DetectorSettings(
+    if mode == "aqs":  # (one 'steps' tilt costs what ten of these do)
+        alone = tilt(pk, settings=TiltSettings(**tilt_settings,
+                                               detector=DetectorSettings(record_all=False)))
+        assert math.isnan(alone.theta_fraction)
+        assert alone.history_theta[-1] == alone.theta_s  # it stops at its own answer
+    fraction = tilt(pk, settings=TiltSettings(**tilt_settings, detector=DetectorSettings(
         kind="fraction")))
     assert fraction.theta_s == fraction.theta_fraction
+    if mode == "steps":  # one path whichever detector decides: the same two angles
+        assert (fraction.theta_surface, fraction.theta_fraction) == (
+            both.theta_surface, both.theta_fraction)
 
 
 @pytest.mark.parametrize(("key", "value"), [
