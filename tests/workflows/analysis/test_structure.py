@@ -351,12 +351,17 @@ def test_inconsistent_grain_arrays_are_refused():
 
 
 def test_import_is_light():
+    """The analysis and the pictures load no plotting or cluster stack. They do load the engine
+    (and so numba): the Delaunay and free-surface rules live in ``engine.surface`` since the
+    tilt's surface detector uses them too (one definition of "surface"), and every command that
+    analyses a packing has made or read it with the engine anyway."""
     code = textwrap.dedent(
         """
         import sys
         import workflows.analysis.structure, workflows.plots.pictures
-        heavy = [m for m in ("matplotlib", "dask", "engine", "numba") if m in sys.modules]
+        heavy = [m for m in ("matplotlib", "dask", "distributed", "xarray") if m in sys.modules]
         assert not heavy, heavy
+        assert "engine.surface" in sys.modules  # the shared rule, not a copy
         """
     )
     subprocess.run([sys.executable, "-c", code], check=True)
