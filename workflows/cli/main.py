@@ -332,6 +332,61 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _note_code(command: str, located: Any) -> None:
+    """Say on stderr when the archive came from another code version (piles recomputed)."""
+    if not located.same_code:
+        print(f"repose {command}: note: the archive's case id {located.archived_id[:12]} is "
+              f"not this code's {located.case.case_id[:12]} (another code version): the pile "
+              "is recomputed with this code", file=sys.stderr)
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    """A collapse or a tilt avalanche of one case as mp4 or GIF, displacement-coloured."""
+    from ..export.frames import locate
+    from ..plots.animation import write_animation
+    from ..plots.motion import avalanche_clip, collapse_clip
+
+    _open(args)  # says so on stderr when the archive is partial
+    located = locate(args.archive, _where(args.where), args.store)
+    _note_code("animate", located)
+    what = args.what or ("collapse" if located.case.spec.protocol.name == "collapse"
+                         else "avalanche")
+    if what == "collapse":
+        clip = collapse_clip(located, args.archive, args.frames, args.every)
+    else:
+        clip = avalanche_clip(located, 60 if args.frames is None else args.frames,
+                              1.0 if args.every is None else args.every)
+    out = write_animation(clip, args.output, fps=args.fps, dpi=args.dpi)
+    print(f"{out}: {clip.n_frames} frames at {args.fps:g} fps; {clip.title}; "
+          f"{clip.stamps[0]} … {clip.stamps[-1]}")
+    return 0
+
+
+def cmd_plot_avalanche(args: argparse.Namespace) -> int:
+    """The pile at Θs coloured by how far each element moved in the failing step."""
+    from ..export.frames import locate
+    from ..plots.animation import avalanche_figure
+    from ..plots.history import save_figure
+    from ..plots.motion import failing_step
+
+    ds = _open(args)
+    located = locate(args.archive, _where(args.where), args.store)
+    _note_code("plot avalanche", located)
+    fig = avalanche_figure(failing_step(located), float(located.case.spec.contact.radius),
+                           located.case.label())
+    print(save_figure(fig, args.output, ds))
+    return 0
+
+
+def cmd_plot_history(args: argparse.Namespace) -> int:
+    """Fraction displaced, kinetic energy (and the aqs residual) of one case against θ."""
+    from ..plots.history import history_figure, one_case, save_figure
+
+    ds = _open(args)
+    print(save_figure(history_figure(one_case(ds, _where(args.where))), args.output, ds))
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from ..archive.dataset import open_archive
     from ..archive.summary import describe_archive
@@ -520,6 +575,41 @@ def build_parser() -> argparse.ArgumentParser:
     pk.add_argument("--store", help="store directory (default: <archive dir>/store)")
     pk.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
     pk.set_defaults(func=cmd_plot_packing)
+
+    av = psub.add_parser("avalanche", help="the pile at theta_s coloured by how far each "
+                                           "element moved in the failing step")
+    av.add_argument("archive")
+    av.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="select exactly one tilt case (every axis of the archive)")
+    av.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    av.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    av.set_defaults(func=cmd_plot_avalanche)
+    hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
+                                         "against the tilt angle, theta_s marked")
+    hi.add_argument("archive")
+    hi.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="select exactly one tilt case (every axis of the archive)")
+    hi.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    hi.set_defaults(func=cmd_plot_history)
+
+    an = sub.add_parser("animate", help="a collapse or a tilt avalanche of one case as mp4 "
+                                        "(ffmpeg) or GIF, coloured by displacement")
+    an.add_argument("archive")
+    an.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="select exactly one case (every axis of the archive)")
+    an.add_argument("--what", choices=("collapse", "avalanche"),
+                    help="default: collapse for a collapse study, avalanche for a tilt")
+    an.add_argument("--frames", type=_positive_int,
+                    help="number of frames (avalanche: default 60; collapse: default every "
+                    "sample of the archived trajectory windows, or 60 with --every)")
+    an.add_argument("--every", type=float, metavar="DT",
+                    help="time between frames [time] (avalanche: default 1; collapse: re-run "
+                    "from the stored packing with frames DT apart from t = 0)")
+    an.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    an.add_argument("--dpi", type=float, default=100.0, help="resolution (default 100)")
+    an.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    an.add_argument("-o", "--output", required=True, help="animation file (.mp4 or .gif)")
+    an.set_defaults(func=cmd_animate)
 
     ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
                                        "tools: prepared, before/after theta_s, collapse frames")

@@ -79,6 +79,13 @@ DISPLAY: dict[str, tuple[str, float, str | None]] = {
     "seed": ("seed", 1.0, None),
     "time": ("t", 1.0, None),
     "v_x": ("v_x", 1.0, None),
+    # tilt histories (workflows.plots.history): one row per angle the detector checked
+    "history_theta": ("θ", 1.0, None),
+    "history_fraction": ("displaced > d*", 100.0, "%"),
+    "history_fraction_small": ("displaced > d*/4", 100.0, "%"),
+    "history_moving": ("faster than rest_vmax", 100.0, "%"),
+    "history_ke": ("E_k per element", 1.0, None),
+    "history_residual": ("residual max|F|/weight", 1.0, None),
 }
 # Unit spellings of the archive (UDUNITS or the model's words) as a figure shows them.
 UNIT_SHOWN = {"degree": "°", "degrees": "°", "percent": "%"}

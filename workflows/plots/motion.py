@@ -1,0 +1,249 @@
+"""What moved: the frames of a collapse or a tilt avalanche, and the step that fired.
+
+Contract: plain arrays out of the engine's public API, no drawing (``animation`` draws them).
+``collapse_clip`` and ``avalanche_clip`` turn one located case (``export.frames.locate``) into
+a ``Clip``: element positions per frame, the pile they are measured from, the walls, stamps.
+``failing_step`` recomputes the tilt's states on both sides of Θs (``engine.tilt_run``).
+
+Frames of a collapse: the archive's trajectory windows (``windows``, every sample; the paper's
+Fig. 3 lines), or with ``every`` a re-run of ``engine.collapse`` from the stored packing with one
+window from the moment the wall moves (``frames`` samples ``every`` apart, not stopped at rest).
+Frames of an avalanche: the tilt is re-run from the stored packing to Θs; from the pile the
+failing step started from (``TiltStates.before``) with gravity at Θfail, ``engine.Simulation``
+runs the case's own dynamics (damped, the model's step) for ``(frames - 1) * every`` and a frame
+is taken every ``every``. Both re-runs are deterministic (seeded packing, serial kernels).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+import engine
+from engine.scene import RIGHT
+
+from ..archive.dataset import open_archive
+from ..archive.query import QueryError
+from ..export.frames import Located
+
+WHAT = ("collapse", "avalanche")
+
+
+@dataclass(frozen=True)
+class Clip:
+    """The frames of one animation.
+
+    Attributes:
+        pos: (n_frame, n_mobile, 2) mobile element centres per frame [length].
+        reference: (n_mobile, 2) the pile the displacements are measured from [length].
+        walls: (n_wall, 2) wall element centres, fixed through the clip [length].
+        grain_start: (n_grain + 1,) CSR offsets of the grains' elements.
+        radius: element radius r_g [length].
+        stamps: one text per frame: its time or angle.
+        title: the case and what is shown.
+        gravity_angle: direction of gravity, theta of SPEC §1 [rad].
+        reference_text: what ``reference`` is, for the colour bar ("t = 0", "the last held
+            pile").
+    """
+
+    pos: NDArray[np.float64]
+    reference: NDArray[np.float64]
+    walls: NDArray[np.float64]
+    grain_start: NDArray[np.int64]
+    radius: float
+    stamps: tuple[str, ...]
+    title: str
+    gravity_angle: float
+    reference_text: str
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.pos.shape[0])
+
+    def displacement(self) -> NDArray[np.float64]:
+        """(n_frame, n_mobile) distance of each element from ``reference`` [r_g]."""
+        return np.linalg.norm(self.pos - self.reference[None], axis=2) / self.radius
+
+
+def _every_steps(every: float, dt: float, name: str = "--every") -> int:
+    if not (math.isfinite(every) and every > 0):
+        raise QueryError(f"{name} {every!r}; allowed: a positive time [time]")
+    return max(1, round(every / dt))
+
+
+def _check_frames(frames: int) -> None:
+    if frames < 2:
+        raise QueryError(f"--frames {frames}; allowed: an integer >= 2")
+
+
+def _evenly(n_have: int, frames: int | None, what: str) -> NDArray[np.int64]:
+    """Indices of ``frames`` of ``n_have`` frames, evenly spread (all when None)."""
+    if frames is None:
+        return np.arange(n_have)
+    _check_frames(frames)
+    if frames > n_have:
+        raise QueryError(f"--frames {frames}: {what} has {n_have} frames; allowed: 2 to "
+                         f"{n_have}, or --every DT to re-run with frames DT apart")
+    return np.unique(np.round(np.linspace(0, n_have - 1, frames)).astype(np.int64))
+
+
+def collapse_walls(packing: engine.Packing) -> NDArray[np.float64]:
+    """The walls as the collapse has them once it started: the right wall moved out to
+    x = box.width (``engine.collapse``)."""
+    s = packing.state
+    walls = s.pos[s.n_mobile:].copy()
+    walls[s.wall_id == RIGHT, 0] = packing.box.width
+    return walls
+
+
+def collapse_clip(located: Located, archive: str | None = None, frames: int | None = None,
+                  every: float | None = None) -> Clip:
+    """The frames of a collapse case (module docstring).
+
+    Args:
+        located: the case (``export.frames.locate``).
+        archive: the archive; its ``windows`` are the frames when ``every`` is None (else, or
+            when it has none, the collapse is re-run).
+        frames: number of frames; with the archive's windows an even selection of their
+            samples (all when None), with ``every`` the length of the re-run (default 60).
+        every: interval between frames of a re-run [time].
+    """
+    spec = located.case.spec
+    if spec.protocol.name != "collapse":
+        raise QueryError(f"animate --what collapse: the case's protocol is "
+                         f"'{spec.protocol.name}'; allowed: 'collapse'")
+    pk = located.packing
+    s = pk.state
+    nm = s.n_mobile
+    r = float(spec.contact.radius)
+    dt = float(spec.run.dt)
+    label = located.case.label()
+    reference = s.pos[:nm].copy()  # the pile the moment the wall moves (t = 0)
+    settings = spec.settings
+    if every is None:
+        pos, times = _archived_windows(located, archive) if archive else (None, None)
+        if pos is None:
+            res = engine.collapse(pk, spec.contact, spec.run, settings)
+            w_every = _every_steps(settings.window_every, dt) * dt
+            pos = np.concatenate([w for w in res.windows if w.shape[0]], axis=0)
+            times = np.concatenate([round(t0 / dt) * dt + w_every * np.arange(w.shape[0])
+                                    for t0, w in zip(res.window_times, res.windows,
+                                                     strict=True) if w.shape[0]])
+        keep = _evenly(pos.shape[0], frames, "the archive's trajectory windows")
+        pos, times = pos[keep], times[keep]
+        kind = "trajectory windows"
+    else:
+        n = 60 if frames is None else frames
+        _check_frames(n)
+        step = _every_steps(every, dt) * dt
+        length = (n - 1) * step
+        rerun = replace(settings, windows=(0.0,), window_length=length, window_every=step,
+                        duration=length + step, stop_at_rest=False)
+        res = engine.collapse(pk, spec.contact, spec.run, rerun)
+        # the engine samples a window after each step it ends on, so t = 0 is the packing
+        pos = np.concatenate([reference[None], res.windows[0]], axis=0)[:n]
+        times = step * np.arange(pos.shape[0])
+        kind = f"every {step:g}"
+    return Clip(pos=np.ascontiguousarray(pos, dtype=np.float64), reference=reference,
+                walls=collapse_walls(pk), grain_start=s.grain_start.copy(), radius=r,
+                stamps=tuple(f"t = {t:.4g}" for t in times),
+                title=f"collapse, {label} ({kind})", gravity_angle=0.0,
+                reference_text="t = 0")
+
+
+def _archived_windows(located: Located, archive: str) -> tuple[
+        NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """The case's archived trajectory windows as (n_sample, n_mobile, 2) positions and their
+    times, or (None, None) when the archive has none (NaN-padded samples dropped)."""
+    full = open_archive(archive)
+    if "windows" not in full.data_vars:
+        return None, None
+    # the grid point by index: case_id's dimensions are the study grid's, in its order
+    case = full.isel(dict(zip(full["case_id"].dims, located.case.index, strict=True)))
+    win = np.asarray(case["windows"].values, dtype=np.float64)  # window, sample, element, xy
+    starts = np.asarray(case["window_times"].values, dtype=np.float64).reshape(-1)
+    spec = located.case.spec
+    dt = float(spec.run.dt)
+    w_every = _every_steps(spec.settings.window_every, dt) * dt
+    win = win.reshape(starts.size, -1, win.shape[-2], 2)
+    nm = located.packing.state.n_mobile
+    pos, times = [], []
+    for k in range(starts.size):
+        for j in range(win.shape[1]):
+            p = win[k, j, :nm]
+            if np.isfinite(p).all():
+                pos.append(p)
+                times.append(round(starts[k] / dt) * dt + j * w_every)
+    if not pos:
+        return None, None
+    return np.array(pos), np.array(times)
+
+
+@dataclass(frozen=True)
+class FailingStep:
+    """The tilt's failing step, recomputed: the pile it started from and where it ended.
+
+    Attributes:
+        result: the tilt's result (theta_s, theta_fail, theta_stable [degree]).
+        before: ``TiltStates.before`` (the last held pile).
+        after: ``TiltStates.after`` (the pile when the detector fired).
+        threshold: the detector's displacement threshold d* [r_g].
+    """
+
+    result: engine.TiltResult
+    before: engine.State
+    after: engine.State
+    threshold: float
+
+
+def failing_step(located: Located) -> FailingStep:
+    """Re-run the located tilt case to Θs (``engine.tilt_run``).
+
+    Raises:
+        QueryError: the case is not a tilt, or it held up to max_angle (no avalanche).
+    """
+    spec = located.case.spec
+    if spec.protocol.name != "tilt":
+        raise QueryError(f"the case's protocol is '{spec.protocol.name}'; allowed: 'tilt' "
+                         "(an avalanche is the failing step of a tilt)")
+    result, states = engine.tilt_run(located.packing, spec.contact, spec.run, spec.settings)
+    if not result.found:
+        raise QueryError(f"{located.case.label()}: no avalanche below max_angle = "
+                         f"{spec.settings.max_angle:g}° (found = 0); allowed: a case that "
+                         "failed (found = 1)")
+    return FailingStep(result, states.before, states.after,
+                       float(spec.settings.detector.displacement))
+
+
+def avalanche_clip(located: Located, frames: int = 60, every: float = 1.0) -> Clip:
+    """The avalanche of a tilt case as damped dynamics at Θfail (module docstring).
+
+    Args:
+        located: the case (``export.frames.locate``).
+        frames: number of frames (the first is the pile the failing step started from).
+        every: interval between frames [time].
+    """
+    _check_frames(frames)
+    fail = failing_step(located)
+    spec = located.case.spec
+    dt = float(spec.run.dt)
+    n = _every_steps(every, dt)
+    state = fail.before.copy()
+    theta = float(fail.result.theta_fail)
+    state.gravity_angle = math.radians(theta)
+    sim = engine.Simulation(state, spec.contact, spec.run)
+    nm = state.n_mobile
+    pos = [state.pos[:nm].copy()]
+    for _ in range(frames - 1):
+        sim.run(n)
+        pos.append(state.pos[:nm].copy())  # the public state is current after run
+    step = n * dt
+    return Clip(pos=np.array(pos), reference=pos[0].copy(), walls=state.pos[nm:].copy(),
+                grain_start=state.grain_start.copy(), radius=float(spec.contact.radius),
+                stamps=tuple(f"θ = {theta:.4g}°, t = {k * step:.4g}" for k in range(frames)),
+                title=f"avalanche at Θfail = {theta:.4g}°, {located.case.label()}",
+                gravity_angle=state.gravity_angle,
+                reference_text=f"the pile held at Θstable = {fail.result.theta_stable:.4g}°")
