@@ -158,11 +158,12 @@ def _writer(path: Path, fps: float) -> Any:
     if not (math.isfinite(fps) and fps > 0):
         raise PlotError(f"--fps {fps!r}; allowed: a positive number of frames per second")
     if suffix == ".gif":
-        return animation.PillowWriter(fps=fps)
+        return animation.PillowWriter(fps=cast(Any, fps))  # typed int, any number works
     if not animation.FFMpegWriter.isAvailable():
         raise PlotError(f"-o {path}: mp4 needs ffmpeg, which is not on PATH; install it "
                         "(Debian: apt-get install ffmpeg) or write a .gif")
-    return animation.FFMpegWriter(fps=fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"])
+    return animation.FFMpegWriter(fps=cast(Any, fps), codec="h264",
+                                  extra_args=["-pix_fmt", "yuv420p"])
 
 
 def write_animation(clip: Clip, path: str | Path, fps: float = 10.0, dpi: float = 100.0) -> Path:

@@ -123,18 +123,16 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
     label = located.case.label()
     reference = s.pos[:nm].copy()  # the pile the moment the wall moves (t = 0)
     settings = spec.settings
+    pos: NDArray[np.float64]
+    times: NDArray[np.float64]
     if every is None:
-        pos, times = _archived_windows(located, archive) if archive else (None, None)
-        if pos is None:
-            res = engine.collapse(pk, spec.contact, spec.run, settings)
-            w_every = _every_steps(settings.window_every, dt) * dt
-            pos = np.concatenate([w for w in res.windows if w.shape[0]], axis=0)
-            times = np.concatenate([round(t0 / dt) * dt + w_every * np.arange(w.shape[0])
-                                    for t0, w in zip(res.window_times, res.windows,
-                                                     strict=True) if w.shape[0]])
-        keep = _evenly(pos.shape[0], frames, "the archive's trajectory windows")
-        pos, times = pos[keep], times[keep]
-        kind = "trajectory windows"
+        found = _archived_windows(located, archive) if archive else None
+        kind = "the archived trajectory windows"
+        if found is None:  # an archive without windows: the case's collapse again
+            found = _windows_rerun(located)
+            kind = "the trajectory windows, recomputed"
+        keep = _evenly(found[0].shape[0], frames, kind)
+        pos, times = found[0][keep], found[1][keep]
     else:
         n = 60 if frames is None else frames
         _check_frames(n)
@@ -145,22 +143,37 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
         res = engine.collapse(pk, spec.contact, spec.run, rerun)
         # the engine samples a window after each step it ends on, so t = 0 is the packing
         pos = np.concatenate([reference[None], res.windows[0]], axis=0)[:n]
-        times = step * np.arange(pos.shape[0])
-        kind = f"every {step:g}"
+        times = step * np.arange(pos.shape[0], dtype=np.float64)
+        kind = f"re-run, frames every {step:g}"
     return Clip(pos=np.ascontiguousarray(pos, dtype=np.float64), reference=reference,
                 walls=collapse_walls(pk), grain_start=s.grain_start.copy(), radius=r,
                 stamps=tuple(f"t = {t:.4g}" for t in times),
-                title=f"collapse, {label} ({kind})", gravity_angle=0.0,
+                title=f"collapse (right wall moved out at t = 0), {label}: {kind}",
+                gravity_angle=0.0,
                 reference_text="t = 0")
 
 
+def _windows_rerun(located: Located) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The case's trajectory windows from ``engine.collapse`` with its own settings."""
+    spec = located.case.spec
+    dt = float(spec.run.dt)
+    res = engine.collapse(located.packing, spec.contact, spec.run, spec.settings)
+    w_every = _every_steps(spec.settings.window_every, dt) * dt
+    pos = np.concatenate([w for w in res.windows if w.shape[0]], axis=0)
+    # a window from t = 0 starts one interval in (see _archived_windows)
+    times = np.concatenate([
+        round(t0 / dt) * dt + w_every * (np.arange(w.shape[0]) + (round(t0 / dt) == 0))
+        for t0, w in zip(res.window_times, res.windows, strict=True) if w.shape[0]])
+    return pos, times
+
+
 def _archived_windows(located: Located, archive: str) -> tuple[
-        NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        NDArray[np.float64], NDArray[np.float64]] | None:
     """The case's archived trajectory windows as (n_sample, n_mobile, 2) positions and their
-    times, or (None, None) when the archive has none (NaN-padded samples dropped)."""
+    times, or None when the archive has none (NaN-padded samples dropped)."""
     full = open_archive(archive)
     if "windows" not in full.data_vars:
-        return None, None
+        return None
     # the grid point by index: case_id's dimensions are the study grid's, in its order
     case = full.isel(dict(zip(full["case_id"].dims, located.case.index, strict=True)))
     win = np.asarray(case["windows"].values, dtype=np.float64)  # window, sample, element, xy
@@ -172,13 +185,17 @@ def _archived_windows(located: Located, archive: str) -> tuple[
     nm = located.packing.state.n_mobile
     pos, times = [], []
     for k in range(starts.size):
+        t0 = round(starts[k] / dt) * dt
+        # the engine samples after the steps it takes, so a window from t = 0 starts one
+        # interval in (its t = 0 would be the packing itself)
+        first = 1 if round(starts[k] / dt) == 0 else 0
         for j in range(win.shape[1]):
             p = win[k, j, :nm]
             if np.isfinite(p).all():
                 pos.append(p)
-                times.append(round(starts[k] / dt) * dt + j * w_every)
+                times.append(t0 + (j + first) * w_every)
     if not pos:
-        return None, None
+        return None
     return np.array(pos), np.array(times)
 
 
