@@ -355,7 +355,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         clip = collapse_clip(located, args.archive, args.frames, args.every)
     else:
         clip = avalanche_clip(located, 60 if args.frames is None else args.frames,
-                              1.0 if args.every is None else args.every)
+                              args.every, args.until_moved, args.max_time)
     out = write_animation(clip, args.output, fps=args.fps, dpi=args.dpi)
     print(f"{out}: {clip.n_frames} frames at {args.fps:g} fps; {clip.title}; "
           f"{clip.stamps[0]} … {clip.stamps[-1]}")
@@ -603,8 +603,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="number of frames (avalanche: default 60; collapse: default every "
                     "sample of the archived trajectory windows, or 60 with --every)")
     an.add_argument("--every", type=float, metavar="DT",
-                    help="time between frames [time] (avalanche: default 1; collapse: re-run "
-                    "from the stored packing with frames DT apart from t = 0)")
+                    help="time between frames [time] (avalanche: default from --until-moved; "
+                    "collapse: re-run from the stored packing with frames DT apart from t = 0)")
+    an.add_argument("--until-moved", type=float, default=2.0, metavar="D",
+                    help="avalanche without --every: the frames span the time until some "
+                    "element moved D r_g (default 2)")
+    an.add_argument("--max-time", type=float, default=5000.0, metavar="T",
+                    help="avalanche without --every: at most this long [time] (default 5000)")
     an.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     an.add_argument("--dpi", type=float, default=100.0, help="resolution (default 100)")
     an.add_argument("--store", help="store directory (default: <archive dir>/store)")

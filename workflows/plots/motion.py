@@ -235,23 +235,83 @@ def failing_step(located: Located) -> FailingStep:
                        float(spec.settings.detector.displacement))
 
 
-def avalanche_clip(located: Located, frames: int = 60, every: float = 1.0) -> Clip:
+def _at_theta_fail(located: Located, fail: FailingStep) -> engine.Simulation:
+    """A Simulation of the pile the failing step started from, gravity at Θfail, the case's
+    own contact law, step and dynamics."""
+    spec = located.case.spec
+    state = fail.before.copy()
+    state.gravity_angle = math.radians(float(fail.result.theta_fail))
+    return engine.Simulation(state, spec.contact, spec.run)
+
+
+def avalanche_time(located: Located, fail: FailingStep, until_moved: float,
+                   max_time: float) -> tuple[float, float, str]:
+    """How long the damped dynamics at Θfail take to make the avalanche, checked every time
+    unit: until some element moved ``until_moved`` r_g from where the failing step started
+    ('moved'), or, once some element moved more than the detector's d*, the pile is at rest
+    again (no element faster than the tilt's rest_vmax: 'stopped'), or ``max_time`` ('time').
+
+    Returns:
+        (the time [time], the largest displacement then [r_g], which of the three ended it).
+    """
+    if not (math.isfinite(until_moved) and until_moved > 0):
+        raise QueryError(f"--until-moved {until_moved!r}; allowed: a positive distance [r_g]")
+    if not (math.isfinite(max_time) and max_time > 0):
+        raise QueryError(f"--max-time {max_time!r}; allowed: a positive time [time]")
+    spec = located.case.spec
+    dt = float(spec.run.dt)
+    r = float(spec.contact.radius)
+    rest_vmax = float(spec.settings.rest.rest_vmax)
+    sim = _at_theta_fail(located, fail)
+    s = sim.state
+    nm = s.n_mobile
+    start = s.pos[:nm].copy()
+    chunk = max(1, round(1.0 / dt))
+    n_max = max(1, round(max_time / dt))
+    done, moved = 0, 0.0
+    while done < n_max:
+        done += sim.run(min(chunk, n_max - done))
+        moved = float(np.linalg.norm(s.pos[:nm] - start, axis=1).max()) / r
+        if moved >= until_moved:
+            return done * dt, moved, "moved"
+        if moved > fail.threshold and sim.max_speed() < rest_vmax:
+            return done * dt, moved, "stopped"
+    return done * dt, moved, "time"
+
+
+def avalanche_clip(located: Located, frames: int = 60, every: float | None = None,
+                   until_moved: float = 2.0, max_time: float = 5000.0) -> Clip:
     """The avalanche of a tilt case as damped dynamics at Θfail (module docstring).
+
+    A pile just past its stability limit can take thousands of time units to slide (the
+    instability grows from rest), so by default the clip spans the avalanche as
+    ``avalanche_time`` finds it (some element moved ``until_moved`` r_g, or the pile stopped
+    again, or ``max_time``) and ``every`` is that time over ``frames - 1``, rounded up to whole
+    steps.
 
     Args:
         located: the case (``export.frames.locate``).
         frames: number of frames (the first is the pile the failing step started from).
-        every: interval between frames [time].
+        every: interval between frames [time]; None: from ``until_moved``.
+        until_moved: largest displacement the clip runs to when ``every`` is None [r_g].
+        max_time: longest clip when ``every`` is None [time].
     """
     _check_frames(frames)
     fail = failing_step(located)
     spec = located.case.spec
     dt = float(spec.run.dt)
-    n = _every_steps(every, dt)
-    state = fail.before.copy()
     theta = float(fail.result.theta_fail)
-    state.gravity_angle = math.radians(theta)
-    sim = engine.Simulation(state, spec.contact, spec.run)
+    if every is None:
+        span, moved, end = avalanche_time(located, fail, until_moved, max_time)
+        n = max(1, math.ceil(round(span / dt) / (frames - 1)))
+        how = {"moved": f"until some element moved {until_moved:g} r_g",
+               "stopped": f"until it stopped, largest |Δr| {moved:.2g} r_g",
+               "time": f"to t = {span:g}, largest |Δr| {moved:.2g} r_g"}[end]
+    else:
+        n = _every_steps(every, dt)
+        how = f"frames every {n * dt:g}"
+    sim = _at_theta_fail(located, fail)
+    state = sim.state
     nm = state.n_mobile
     pos = [state.pos[:nm].copy()]
     for _ in range(frames - 1):
@@ -261,6 +321,6 @@ def avalanche_clip(located: Located, frames: int = 60, every: float = 1.0) -> Cl
     return Clip(pos=np.array(pos), reference=pos[0].copy(), walls=state.pos[nm:].copy(),
                 grain_start=state.grain_start.copy(), radius=float(spec.contact.radius),
                 stamps=tuple(f"θ = {theta:.4g}°, t = {k * step:.4g}" for k in range(frames)),
-                title=f"avalanche at Θfail = {theta:.4g}°, {located.case.label()}",
+                title=f"{located.case.label()}\navalanche at Θfail = {theta:.4g}° ({how})",
                 gravity_angle=state.gravity_angle,
                 reference_text=f"the pile held at Θstable = {fail.result.theta_stable:.4g}°")

@@ -81,6 +81,18 @@ def test_avalanche_clip_is_the_failing_step_run_on_at_theta_fail(located):
     assert np.array_equal(clip.walls, states.before.pos[nm:])
 
 
+def test_by_default_the_avalanche_clip_spans_the_time_the_dynamics_take_to_move(located):
+    fail = motion.failing_step(located)
+    span, moved, end = motion.avalanche_time(located, fail, 0.3, 500.0)
+    assert end == "moved" and moved >= 0.3 and 0 < span < 500
+    clip = motion.avalanche_clip(located, frames=5, until_moved=0.3, max_time=500.0)
+    d = clip.displacement().max(axis=1)
+    step = float(clip.stamps[1].split("t = ")[1])
+    assert 4 * step >= span - 1e-9 and 3 * step < span  # the last frame is the first past it
+    assert d[-1] >= 0.3 and d[0] == 0
+    assert "until some element moved 0.3 r_g" in clip.title
+
+
 def test_gif_has_the_frames_asked_and_the_colour_range_is_the_largest_displacement(
         tilt_archive, tmp_path, located):
     out = tmp_path / "a.gif"
