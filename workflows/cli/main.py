@@ -343,9 +343,10 @@ def _note_code(command: str, located: Any) -> None:
 def cmd_animate(args: argparse.Namespace) -> int:
     """A collapse or a tilt avalanche of one case as mp4 or GIF, displacement-coloured."""
     from ..export.frames import locate
-    from ..plots.animation import write_animation
+    from ..plots.animation import write_animation, writer_for
     from ..plots.motion import avalanche_clip, collapse_clip
 
+    writer_for(Path(args.output), args.fps)  # a bad suffix or fps before minutes of work
     _open(args)  # says so on stderr when the archive is partial
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("animate", located)

@@ -148,7 +148,9 @@ def clip_figure(clip: Clip, dpi: float = 100.0) -> tuple[Figure, Any, Any, Any]:
     return fig, elements, bonds, stamp
 
 
-def _writer(path: Path, fps: float) -> Any:
+def writer_for(path: Path, fps: float) -> Any:
+    """The matplotlib writer of ``path``'s suffix (PlotError for another suffix, a bad fps, or
+    mp4 without ffmpeg)."""
     from matplotlib import animation
 
     suffix = path.suffix.lower()
@@ -173,7 +175,7 @@ def write_animation(clip: Clip, path: str | Path, fps: float = 10.0, dpi: float 
         PlotError: another suffix, a bad fps, or mp4 without ffmpeg.
     """
     path = Path(path)
-    writer = _writer(path, fps)
+    writer = writer_for(path, fps)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, elements, bonds, stamp = clip_figure(clip, dpi)
     disp = clip.displacement()
