@@ -117,14 +117,17 @@ def _gravity_arrow(ax: Axes, angle: float, top: float) -> None:
     ax.text(cx - 0.25 * size, cy, "g", color="tab:red", ha="right", va="center", fontsize=10)
 
 
-def _size_for(ax: Axes, dpi: float) -> tuple[float, float]:
-    """Figure size [inch] of the axes' extent (equal aspect), an even number of pixels wide
-    and high (H.264 in yuv420p wants even sides)."""
+def _fit_height(fig: Figure, ax: Axes, dpi: float) -> None:
+    """Size the figure to the axes' extent (equal aspect): a first height from the data's
+    aspect, then less by the empty band the layout leaves around the equal-aspect box; an even
+    number of pixels wide and high (H.264 in yuv420p wants even sides)."""
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-    h = WIDTH_INCHES * 0.8 * (y1 - y0) / max(x1 - x0, 1e-12) + 1.1
-    h = float(np.clip(h, 2.6, 8.0))
-    even = [2 * round(v * dpi / 2) / dpi for v in (WIDTH_INCHES, h)]
-    return even[0], even[1]
+    h = float(np.clip(WIDTH_INCHES * 0.8 * (y1 - y0) / max(x1 - x0, 1e-12) + 1.1, 2.6, 8.0))
+    fig.set_size_inches(WIDTH_INCHES, h)
+    fig.draw_without_rendering()
+    slack = (ax.get_position(original=True).height - ax.get_position().height) * h
+    h = max(2.6, h - max(0.0, slack))
+    fig.set_size_inches(*[2 * round(v * dpi / 2) / dpi for v in (WIDTH_INCHES, h)])
 
 
 def clip_figure(clip: Clip, dpi: float = 100.0) -> tuple[Figure, Any, Any, Any]:
@@ -144,7 +147,7 @@ def clip_figure(clip: Clip, dpi: float = 100.0) -> tuple[Figure, Any, Any, Any]:
     _colorbar(fig, elements, ax, clip.reference_text)
     fig.suptitle(clip.title, fontsize=10)
     stamp = ax.set_title(clip.stamps[0], loc="right", fontsize=9)
-    fig.set_size_inches(*_size_for(ax, dpi))
+    _fit_height(fig, ax, dpi)
     return fig, elements, bonds, stamp
 
 
@@ -230,5 +233,5 @@ def avalanche_figure(fail: FailingStep, radius: float, case: str, dpi: float = 1
                  f"(max {disp.max():.3g} r_g)", fontsize=9)
     fig.legend(handles=[surface, *_proxies()], loc="outside lower center", ncols=3,
                fontsize=8, frameon=False)
-    fig.set_size_inches(*_size_for(ax, dpi))
+    _fit_height(fig, ax, dpi)
     return fig
