@@ -127,7 +127,10 @@ def _fit_height(fig: Figure, ax: Axes, dpi: float) -> None:
     fig.draw_without_rendering()
     slack = (ax.get_position(original=True).height - ax.get_position().height) * h
     h = max(2.6, h - max(0.0, slack))
-    fig.set_size_inches(*[2 * round(v * dpi / 2) / dpi for v in (WIDTH_INCHES, h)])
+    def even(v: float) -> float:
+        return 2 * round(v * dpi / 2) / dpi
+
+    fig.set_size_inches(even(WIDTH_INCHES), even(h))
 
 
 def clip_figure(clip: Clip, dpi: float = 100.0) -> tuple[Figure, Any, Any, Any]:
