@@ -608,7 +608,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "collapse: re-run from the stored packing with frames DT apart from t = 0)")
     an.add_argument("--until-moved", type=float, default=2.0, metavar="D",
                     help="avalanche without --every: the frames span the time until some "
-                    "element moved D r_g (default 2)")
+                    "element moved D r_g (default 2), or until the pile, moved past the "
+                    "detector's d*, is at rest again")
     an.add_argument("--max-time", type=float, default=5000.0, metavar="T",
                     help="avalanche without --every: at most this long [time] (default 5000)")
     an.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
