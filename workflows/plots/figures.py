@@ -70,6 +70,7 @@ DISPLAY: dict[str, tuple[str, float, str | None]] = {
     "theta_stable": ("Θstable", 1.0, None),
     "theta_fail": ("Θfail", 1.0, None),
     "theta_surface": ("Θs (surface)", 1.0, None),
+    "history_surface_length": ("moved surface length [r_g]", 1.0, "1"),
     "theta_fraction": ("Θs (fraction)", 1.0, None),
     "theta_r": ("Θr", 1.0, None),
     "p_d": ("P_d", 100.0, "%"),

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 THETA = "history_theta"
 FRACTIONS = ("history_fraction", "history_fraction_small", "history_moving")
 # (variables, y label) of the panels after the fractions; a panel with no finite value is left out
-PANELS = (("history_ke",), ("history_residual",))
+PANELS = (("history_surface_length",), ("history_ke",), ("history_residual",))
 # one marker shape per curve of a panel, so that coinciding values stay visible
 MARKERS = ("o", "s", "^", "v", "D")
 
@@ -60,6 +60,24 @@ def _rows(case: Any) -> np.ndarray:
 
 def _values(case: Any, name: str, rows: np.ndarray) -> np.ndarray:
     return np.asarray(case[name].values, dtype=np.float64).reshape(-1)[rows]
+
+
+def _surface_need(case: Any) -> float:
+    """The surface length the surface detector needed [r_g]: min(L*, the watched length), L*
+    from the case's coordinate or the archive's base parameters (nan when unknown)."""
+    import json
+
+    key = "protocol.detector.surface_length"
+    if "surface_length" in case.coords:
+        length = float(case["surface_length"].values)
+    else:
+        try:
+            length = float(json.loads(str(case.attrs.get("base_parameters", "{}")))[key])
+        except (KeyError, ValueError, TypeError):
+            return math.nan
+    total = float(case["surface_length_total"].values) if (
+        "surface_length_total" in case.data_vars) else math.inf
+    return min(length, total)
 
 
 def _spans_decades(y: np.ndarray) -> bool:
@@ -119,6 +137,10 @@ def history_figure(case: Any, title: str | None = None) -> Figure:
         else:
             label = _label(case, names[0])
             ax.set_ylabel(label.replace(" [", "\n[", 1) if len(label) > 24 else label)
+        if names == ("history_surface_length",):  # the surface detector's threshold L*
+            need = _surface_need(case)
+            if math.isfinite(need):
+                ax.axhline(need, color="0.4", ls=":", lw=0.9, label="L*")
         if math.isfinite(theta_s):
             ax.axvline(theta_s, color="k", ls="--", lw=0.9, label="theta_s")
         ax.grid(alpha=0.3)

@@ -228,3 +228,19 @@ def test_history_of_several_cases_is_refused_with_the_axis_named(two_archive):
     with pytest.raises(QueryError, match=r"selects 2 values of 'seed'.*values: 0, 1"):
         history.one_case(open_archive(two_archive), {})
     assert float(history.one_case(open_archive(two_archive), {"seed": "0"})["seed"]) == 0
+
+
+def test_history_draws_the_moved_surface_length_against_its_threshold(tilt_archive):
+    """The surface detector's panel: the moved surface length of every row [r_g] and the
+    length it needed, min(L*, the watched length), as a dotted line (drawn only when some row
+    moved surface grains)."""
+    case = history.one_case(open_archive(tilt_archive), {})
+    case = case.assign(history_surface_length=case["history_surface_length"] + 3.0)  # nonzero
+    fig = history.history_figure(case)
+    (ax,) = [a for a in fig.axes if "surface length" in a.get_ylabel()]
+    rows = int(np.isfinite(case["history_theta"].values).sum())
+    (curve,) = [ln for ln in ax.lines if ln.get_label() not in ("theta_s", "L*")]
+    np.testing.assert_array_equal(curve.get_ydata(), case["history_surface_length"][:rows])
+    (need,) = [ln for ln in ax.lines if ln.get_label() == "L*"]
+    expect = min(10.0, float(case["surface_length_total"]))
+    assert list(need.get_ydata()) == [expect, expect]
