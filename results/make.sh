@@ -5,18 +5,53 @@ cd "$(dirname "$0")/.."
 R=results
 if [ -f runs/table1.nc ]; then
   cp runs/table1.nc $R/table1.nc
-  repose query runs/table1.nc --mean-over seed theta_s p_d p_d_bulk theta_moving psi6 axis_order_s > $R/table1.txt
-  repose ordering runs/table1.nc --var theta_s --axis aspect > $R/table1_ordering.txt
+  repose query runs/table1.nc --mean-over seed theta_s theta_fraction p_d p_d_bulk psi6 axis_order_s > $R/table1.txt
+  { repose ordering runs/table1.nc --var theta_s --axis aspect
+    repose ordering runs/table1.nc --var theta_fraction --axis aspect; } > $R/table1_ordering.txt
+  repose reference runs/table1.nc > $R/table1_reference.txt
   repose plot line runs/table1.nc --x aspect --hue preparation --paper -o $R/table1_theta_s.png
   for a in 1 2 3; do for p in lattice drop; do
     repose plot packing runs/table1.nc --where aspect=$a --where preparation=$p --where seed=0 -o $R/fig2_aspect${a}_${p}.png
   done; done
 fi
-if [ -f runs/readings.nc ]; then
-  cp runs/readings.nc $R/readings_dimer.nc
-  repose query runs/readings.nc --mean-over seed theta_s p_d p_d_bulk theta_moving > $R/readings_dimer.txt
-  repose ordering runs/readings.nc --var theta_s --axis reading > $R/readings_dimer_ordering.txt
-  repose ordering runs/readings.nc --var p_d_bulk --axis reading >> $R/readings_dimer_ordering.txt
+if [ -f runs/readings.nc ]; then  # the six readings at 705 elements (issue 12)
+  cp runs/readings.nc $R/readings.nc
+  repose query runs/readings.nc --mean-over seed theta_s theta_fraction p_d_bulk > $R/readings.txt
+  { repose ordering runs/readings.nc --var theta_s --axis aspect
+    repose ordering runs/readings.nc --var theta_s --axis reading; } > $R/readings_ordering.txt
+  repose reference runs/readings.nc --axis aspect > $R/readings_reference.txt
+  repose plot line runs/readings.nc --x aspect --hue reading --paper -o $R/readings_705_theta_s.png
+fi
+if [ -f runs/size.nc ]; then
+  cp runs/size.nc $R/size.nc
+  repose query runs/size.nc --mean-over seed theta_s theta_fraction surface_length_moved n_surface_grains > $R/size.txt
+  for v in theta_s theta_fraction; do
+    repose plot line runs/size.nc --x size --hue aspect --var $v -o $R/size_$v.png
+  done
+fi
+if [ -f runs/convergence_surface.nc ]; then
+  cp runs/convergence_surface.nc $R/convergence_surface.nc
+  { echo "# aqs increments 2 -> 1 -> 0.5 degrees (bracket 0.1)"
+    repose convergence runs/convergence_surface.nc --axis tilt --chain 0,1,2 --tol 0.5 --var theta_s --var theta_fraction
+    echo; echo "# bracket 0.1 -> 0.05 degrees (increments 0.5)"
+    repose convergence runs/convergence_surface.nc --axis tilt --chain 2,3 --tol 0.5 --var theta_s --var theta_fraction
+    echo; echo "# minimiser tolerance 1e-4 -> 1e-5 of a grain's weight (increments 2)"
+    repose convergence runs/convergence_surface.nc --axis tilt --chain 0,4 --tol 0.5 --var theta_s --var theta_fraction
+    echo; echo "# aqs (default) -> damped dynamic steps of 0.5 degrees, relaxed up to 500 time units"
+    repose convergence runs/convergence_surface.nc --axis tilt --chain 0,5 --tol 0.5 --var theta_s --var theta_fraction
+  } > $R/convergence_surface.txt
+fi
+if [ -f runs/aspect.nc ]; then
+  cp runs/aspect.nc $R/aspect.nc
+  repose query runs/aspect.nc --mean-over seed theta_s theta_fraction p_d_bulk > $R/aspect.txt
+  repose plot phase runs/aspect.nc --x spacing --y aspect -o $R/aspect_phase.png
+  repose plot line runs/aspect.nc --x aspect_ratio --with runs/table1.nc --paper -o $R/aspect_theta_s.png
+  repose plot line runs/aspect.nc --x spacing --hue aspect --var p_d_bulk -o $R/aspect_p_d_bulk.png
+fi
+if [ -f runs/detector.nc ]; then
+  cp runs/detector.nc $R/detector.nc
+  repose query runs/detector.nc --mean-over seed theta_s > $R/detector.txt
+  repose robustness runs/detector.nc --var theta_s > $R/detector_robustness.txt
 fi
 if [ -f runs/sensitivity.nc ]; then
   cp runs/sensitivity.nc $R/sensitivity.nc
@@ -56,9 +91,10 @@ if [ -f runs/overdamped.nc ]; then
   repose query runs/overdamped.nc --mean-over seed theta_s theta_moving p_d p_d_bulk > $R/overdamped.txt
   repose ordering runs/overdamped.nc --var theta_s --axis aspect > $R/overdamped_ordering.txt
 fi
-if [ -f runs/mixed.nc ]; then
+if [ -f runs/mixed.nc ]; then  # at 705 elements (issue 12)
   cp runs/mixed.nc $R/mixed.nc
-  repose query runs/mixed.nc --mean-over seed theta_s theta_moving p_d p_d_bulk > $R/mixed.txt
+  repose query runs/mixed.nc --mean-over seed theta_s theta_fraction p_d p_d_bulk > $R/mixed.txt
   { repose ordering runs/mixed.nc --var theta_s --axis shape
-    repose ordering runs/mixed.nc --var theta_moving --axis shape; } > $R/mixed_ordering.txt
+    repose ordering runs/mixed.nc --var theta_fraction --axis shape; } > $R/mixed_ordering.txt
+  repose reference runs/mixed.nc --axis shape --key aspect > $R/mixed_reference.txt
 fi
