@@ -29,9 +29,6 @@ from ..study.errors import StudyErrors
 if TYPE_CHECKING:  # annotations only: the loader imports the engine (see above)
     from ..study.loader import Study
 
-DEFAULT_RATE = 1.5e7  # element-steps/s per worker, single core (SPEC §7 prototype range)
-
-
 def _study(path: str, overrides: Sequence[str], max_cases: int | None = None) -> Study:
     from ..study.loader import DEFAULT_MAX_CASES, load_study
 
@@ -85,7 +82,9 @@ def _human_time(seconds: float) -> str:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from ..execution.execute import default_store, default_workers
+    from ..execution.packings import packing_path
     from ..execution.store import Store
+    from ..study.estimate import DEFAULT_RATE, StoreState, estimate, from_store
     from ..study.schema import describe_schema
 
     if args.schema:
@@ -118,29 +117,39 @@ def cmd_validate(args: argparse.Namespace) -> int:
             prep += a
     archive = Path(args.output) if args.output else _default_archive(study)
     store_root = Path(args.store) if args.store else default_store(archive)
-    done = 0
-    rate, how, typical = DEFAULT_RATE, "assumed", None
+    state = StoreState()
     if (store_root / "cases").is_dir():
-        st = Store(store_root)
-        ids = st.done_ids()
-        done = sum(1 for cid in {c.case_id for c in study.cases} if cid in ids)
-        measured, typical = st.measured()
-        if measured:
-            rate, how = measured, "measured in the store"
+        st = Store(store_root, clean=False)
+        state = from_store(st, (c.case_id for c in study.cases), stages,
+                           lambda s: packing_path(st.packings_dir, s).exists())
+    done, calibration = state.done, state.calibration
+    rate = calibration.speed()
+    how = "measured in the store" if rate else "assumed"
+    rate = rate or DEFAULT_RATE
     workers = args.workers or default_workers()
     total = prep + proto
     print(f"{len(stages)} preparation stages (packings shared by the cases that differ only "
           "after preparation)")
     if done:
-        print(f"{done} of {n_unique} cases already finished in {store_root}")
+        print(f"{len(done)} of {n_unique} cases already finished in {store_root}")
     print(f"estimated cost: <= {total:.3g} element-steps (preparations {prep:.3g}, "
           f"{study.protocol.name} {proto:.3g}); <= {_human_time(total / rate / workers)} on "
           f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
           "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
-    if typical:
-        left = (n_unique - done) * typical
-        print(f"expected from the stored cases: {typical:.3g} element-steps per case, "
-              f"{_human_time(left / rate / workers)} for the {n_unique - done} to run")
+    est = estimate([(c.case_id, c.stage_id, c.spec) for c in study.cases], calibration,
+                   workers, DEFAULT_RATE, done, state.stages_done)
+    if not est.n_cases:
+        print("expected time: nothing to run")
+    elif not est.calibrated:
+        print(f"expected time: uncalibrated (no finished case of this kind in {store_root}): "
+              "the upper bound above")
+    else:
+        left = (f"; {', '.join(est.uncalibrated)} uncalibrated (no records): at the bound "
+                f"and {DEFAULT_RATE:.3g} element-steps/s" if est.uncalibrated else "")
+        print(f"expected time: {_human_time(est.seconds)} on {workers} workers for the "
+              f"{est.n_cases} cases and {est.n_stages} packings to run, calibrated from "
+              f"{calibration.n_records} records of the store ({calibration.describe()}){left}; "
+              "start-up (Numba cache, dask workers) not included")
     return 0
 
 
@@ -337,6 +346,14 @@ def cmd_info(args: argparse.Namespace) -> int:
     from ..archive.summary import describe_archive
 
     sys.stdout.write(describe_archive(open_archive(args.archive), args.archive))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """One self-contained HTML page of an archive (tables, verdicts, figures, provenance)."""
+    from ..report.page import write_report
+
+    print(write_report(args.archive, args.output, force=args.force))
     return 0
 
 
@@ -540,6 +557,14 @@ def build_parser() -> argparse.ArgumentParser:
                                       "variables, provenance")
     inf.add_argument("archive")
     inf.set_defaults(func=cmd_info)
+    rp = sub.add_parser("report", help="one self-contained HTML page of an archive: Θs and "
+                                       "P_d tables, verdicts, figures, provenance")
+    rp.add_argument("archive")
+    rp.add_argument("-o", "--output", default="report.html",
+                    help="the page (default report.html)")
+    rp.add_argument("--force", action="store_true",
+                    help="replace the -o file even when it is not a repose report")
+    rp.set_defaults(func=cmd_report)
     ls = sub.add_parser("ls", help="what a store holds: cases per study and code version, "
                                    "packings, sizes")
     ls.add_argument("store", nargs="?", default="runs/store",

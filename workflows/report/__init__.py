@@ -1,0 +1,1 @@
+"""Stage 5: the study report, one self-contained HTML page (``page``)."""
