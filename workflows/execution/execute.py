@@ -20,7 +20,6 @@ submitted stage by stage, so preparation and protocols interleave.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import sys
 import time
@@ -39,6 +38,7 @@ from ..study.loader import Study
 from . import packings, provenance
 from .claims import run_case_claimed, run_stage_claimed, stage_record
 from .errors import Interrupted, RunError
+from .progress import Progress
 from .records import Record
 from .store import Store
 
@@ -89,60 +89,6 @@ class RunSummary:
     elapsed: float = 0.0
     dashboard: str = ""
     failures: list[str] = field(default_factory=list)
-
-
-class Progress:
-    """Cases done/total, failures, rate and time left, on a stream (one line, or a log).
-
-    On a terminal the line is rewritten in place; otherwise a line is printed at most every
-    ``every`` seconds, and for every failure.
-    """
-
-    def __init__(self, total: int, stream: IO[str] | None, every: float = 2.0) -> None:
-        self.total = total
-        self.stream = stream
-        self.every = every
-        self.done = 0
-        self.counts = {"ok": 0, "failed": 0, "unstable": 0}
-        self.t0 = time.monotonic()
-        self._last = -math.inf
-        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
-
-    def line(self) -> str:
-        el = time.monotonic() - self.t0
-        rate = self.done / el if el > 0 else 0.0
-        left = (self.total - self.done) / rate if rate > 0 else math.inf
-        eta = "?" if not math.isfinite(left) else time.strftime("%H:%M:%S", time.gmtime(left))
-        bad = self.counts["failed"] + self.counts["unstable"]
-        return (f"[{self.done}/{self.total}] cases done, {bad} failed/unstable "
-                f"({self.counts['failed']} failed, {self.counts['unstable']} unstable), "
-                f"{rate * 60:.1f} cases/min, time left {eta}")
-
-    def message(self, text: str) -> None:
-        if self.stream is None:
-            return
-        if self.tty:
-            self.stream.write("\r\033[K")
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def update(self, rec: Record, label: str = "") -> None:
-        self.done += 1
-        self.counts[rec.status] = self.counts.get(rec.status, 0) + 1
-        if self.stream is None:
-            return
-        if rec.status != "ok":
-            self.message(f"{rec.status}: {label or rec.id}: {rec.reason}")
-        now = time.monotonic()
-        if self.tty:
-            self.stream.write("\r\033[K" + self.line())
-            if self.done == self.total:
-                self.stream.write("\n")
-            self.stream.flush()
-        elif now - self._last >= self.every or self.done == self.total:
-            self._last = now
-            self.stream.write(self.line() + "\n")
-            self.stream.flush()
 
 
 def warm_cache() -> float:

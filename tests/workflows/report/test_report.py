@@ -178,7 +178,7 @@ def test_a_file_that_is_not_an_archive_is_refused_in_one_line(tmp_path):
 def test_an_existing_file_that_is_not_a_report_is_kept_unless_forced(tmp_path):
     notes = tmp_path / "notes.html"
     notes.write_text("my notes\n", encoding="utf-8")
-    with pytest.raises(ReportError, match="not a repose report.*--force"):
+    with pytest.raises(ReportError, match=r"not a repose report.*--force"):
         write_report(TABLE1, notes)
     assert notes.read_text(encoding="utf-8") == "my notes\n"
     with pytest.raises(ReportError, match="is a directory"):
