@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .common import REPO, emit, jsonable, log_stderr, provenance
+from .common import REPO, emit, jsonable, log_stderr, median, provenance
 from .study import (
     _SUMMARY,
     QUICK_STUDY,
@@ -99,50 +99,72 @@ def timed(study_path: str | Path, overrides: Sequence[str], archive: Path, store
     split = split_run(read_tasks(archive, store), workers, window=(launch, end))
     tasks = split.get("wall_s", math.nan) - (split.get("before_tasks", math.nan)
                                              + split.get("after_tasks", math.nan)) / workers
+    busy = sum(split.get(k, 0.0) for k in ("preparation", "protocol", "analysis"))
     return {"wall_s": end - launch, "tasks_s": tasks, "cases": int(m.group(1)),
+            "busy_core_s": busy, "idle_core_s": split.get("idle_between_tasks", math.nan),
+            "start_up_s": split.get("before_tasks", math.nan) / workers,
+            "tail_s": split.get("after_tasks", math.nan) / workers,
             "load_before": load_before, "load_after": load_average(),
             "command": " ".join(["repose", *cmd[3:]])}
 
 
+def pair(study_path: str | Path, first_set: Sequence[str], second_set: Sequence[str],
+         workers: int, root: Path, cache: Path) -> dict[str, Any]:
+    """The first study on a fresh store, then the second estimated from it and run."""
+    store = root / "store"
+    out: dict[str, Any] = {}
+    for label, sets in (("first", list(first_set)), ("second", [*first_set, *second_set])):
+        est = expected(study_path, sets, store, workers)
+        log_stderr(f"{label}: expected {est['expected_s']:.1f} s "
+                   f"({'calibrated' if est['calibrated'] else 'uncalibrated bound'}); running")
+        real = timed(study_path, sets, root / f"{label}.nc", store, workers, cache)
+        out[label] = {"overrides": sets, "estimate": est, "real": real,
+                      "ratio_wall": est["expected_s"] / real["wall_s"],
+                      "ratio_tasks": est["expected_s"] / real["tasks_s"],
+                      "ratio_busy": est["cpu_s"] / real["busy_core_s"]}
+    return out
+
+
 def bench_estimate(study_path: str | Path, first_set: Sequence[str],
-                   second_set: Sequence[str], workers: int) -> dict[str, Any]:
-    """The two runs and the estimates of the module docstring."""
+                   second_set: Sequence[str], workers: int, reps: int = 1) -> dict[str, Any]:
+    """``reps`` pairs of runs (module docstring), each on its own fresh store; medians."""
     with tempfile.TemporaryDirectory(prefix="repose-bench-estimate-") as tmp:
-        root = Path(tmp)
-        cache = root / "numba-cache"
+        cache = Path(tmp) / "numba-cache"
         cache.mkdir()
         log_stderr("compiling into a private Numba cache")
         compile_probe(cache)
-        store = root / "store"
-        out: dict[str, Any] = {"provenance": provenance(), "workers": workers}
-        for label, sets in (("first", list(first_set)), ("second", [*first_set, *second_set])):
-            est = expected(study_path, sets, store, workers)
-            log_stderr(f"{label}: expected {est['expected_s']:.1f} s "
-                       f"({'calibrated' if est['calibrated'] else 'uncalibrated bound'}); "
-                       "running")
-            real = timed(study_path, sets, root / f"{label}.nc", store, workers, cache)
-            out[label] = {"overrides": sets, "estimate": est, "real": real,
-                          "ratio_wall": est["expected_s"] / real["wall_s"],
-                          "ratio_tasks": est["expected_s"] / real["tasks_s"]}
-        second = out["second"]
-        out["within_2x"] = bool(1 / RATIO_OK <= second["ratio_wall"] <= RATIO_OK)
-    return out
+        pairs = [pair(study_path, first_set, second_set, workers, Path(tmp) / f"rep{k}", cache)
+                 for k in range(reps)]
+    med = {f"{label}_{r}": median([p[label][r] for p in pairs])
+           for label in ("first", "second") for r in ("ratio_wall", "ratio_tasks", "ratio_busy")}
+    return {"provenance": provenance(), "workers": workers, "reps": reps, "pairs": pairs,
+            "medians": med,
+            "within_2x": bool(1 / RATIO_OK <= med["second_ratio_wall"] <= RATIO_OK)}
 
 
 def format_report(res: dict[str, Any]) -> str:
     """The benchmark as text (the table of benchmarks/estimate.md)."""
-    lines = [f"{'study':<7} {'estimate':<26} {'expected s':>10} {'wall s':>8} {'tasks s':>8} "
-             f"{'est/wall':>8} {'est/tasks':>9}  load before→after (1 min)"]
-    for label in ("first", "second"):
-        r = res[label]
-        e, t = r["estimate"], r["real"]
-        how = (f"calibrated, {e['records']} records" if e["calibrated"]
-               else "uncalibrated bound")
-        lines.append(f"{label:<7} {how:<26} {e['expected_s']:>10.1f} {t['wall_s']:>8.1f} "
-                     f"{t['tasks_s']:>8.1f} {r['ratio_wall']:>8.2f} {r['ratio_tasks']:>9.2f}  "
-                     f"{t['load_before'][0]:.2f}→{t['load_after'][0]:.2f}")
-    s = res["second"]
-    lines.append(f"second study's calibration: {s['estimate']['calibration']}")
+    lines = [f"{'rep':>3} {'study':<7} {'estimate':<22} {'expected':>8} {'wall':>6} "
+             f"{'tasks':>6} {'start':>6} {'est/wall':>8} {'est/tasks':>9} {'cpu est/real':>12}"
+             "  load 1 min before→after", "    (seconds)"]
+    for k, p in enumerate(res["pairs"]):
+        for label in ("first", "second"):
+            r = p[label]
+            e, t = r["estimate"], r["real"]
+            how = (f"calibrated, {e['records']} rec." if e["calibrated"]
+                   else "uncalibrated bound")
+            lines.append(
+                f"{k:>3} {label:<7} {how:<22} {e['expected_s']:>8.1f} {t['wall_s']:>6.1f} "
+                f"{t['tasks_s']:>6.1f} {t['start_up_s']:>6.1f} {r['ratio_wall']:>8.2f} "
+                f"{r['ratio_tasks']:>9.2f} {r['ratio_busy']:>12.2f}  "
+                f"{t['load_before'][0]:.2f}→{t['load_after'][0]:.2f}")
+    m = res["medians"]
+    lines.append(f"medians over {res['reps']}: second study est/wall {m['second_ratio_wall']:.2f}, "
+                 f"est/tasks {m['second_ratio_tasks']:.2f}, cpu est/real "
+                 f"{m['second_ratio_busy']:.2f}; first (bound) est/wall "
+                 f"{m['first_ratio_wall']:.2f}")
+    s = res["pairs"][-1]["second"]
+    lines.append(f"second study's calibration (last rep): {s['estimate']['calibration']}")
     lines.append(f"second run: {s['real']['command']}")
     lines.append(f"within 2x of the real (wall) time: {'yes' if res['within_2x'] else 'no'}")
     return "\n".join(lines)
@@ -156,6 +178,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--second-set", action="append", metavar="K=V",
                    help=f"what makes the second study (default {' '.join(SECOND_SET)})")
     p.add_argument("--workers", type=int, default=2, help="LocalCluster workers (2)")
+    p.add_argument("--reps", type=int, default=1, help="pairs of runs, each on a fresh store")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
 
@@ -163,5 +186,5 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench estimate``."""
     res = jsonable(bench_estimate(args.study, args.first_set, args.second_set or SECOND_SET,
-                                  args.workers))
+                                  args.workers, args.reps))
     return emit(res, args.out, args.json, format_report)

@@ -93,8 +93,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
         except KeyError as e:
             print(f"repose validate: --schema {e.args[0]}", file=sys.stderr)
             return 2
-        for key, kind, default, doc in rows:
-            print(f"{key:34s} {kind:28s} {default:16s} {doc}")
+        import pandas as pd
+
+        # pandas sizes the columns (a long type such as a choice list no longer pushes the
+        # rest of its row out of line); text left-aligned, as a reader scans it
+        df = pd.DataFrame(rows, columns=["key", "type", "default", "description"])
+        left = {c: f"{{:<{int(df[c].str.len().max())}}}".format for c in df.columns}
+        text = df.to_string(index=False, justify="left", formatters=left)
+        print("\n".join(line.rstrip() for line in text.splitlines()))
         return 0
     if not args.study:
         print("repose validate: a study file is needed (or --schema PROTOCOL)", file=sys.stderr)
