@@ -234,6 +234,7 @@ def _results(ds: Any, variables: Sequence[str]) -> str:
         counts = sorted(set(df["seeds"]))
         if len(counts) == 1:  # the same seeds everywhere: said once
             head += f"<p>{counts[0]} {SEED}s with a value in every cell.</p>"
+            df = df.drop(columns="seeds")
         else:  # a partial archive or failed cases: each cell says how many
             df["mean ± sd"] = [f"{c} (n={k})" for c, k in zip(df["mean ± sd"], df["seeds"],
                                                                strict=True)]

@@ -186,3 +186,17 @@ def test_an_existing_file_that_is_not_a_report_is_kept_unless_forced(tmp_path):
     r = repose_cli("report", str(TABLE1), "-o", str(notes))
     assert r.returncode == 2 and "not a repose report" in r.stderr
     assert notes.read_text(encoding="utf-8") == "my notes\n"
+
+
+def test_force_replaces_any_file_and_a_report_replaces_a_report(tmp_path):
+    small = tmp_path / "small.nc"
+    with xr.open_dataset(TABLE1) as ds:  # 2 x 2 x 3 cases: a quick page
+        ds.isel(aspect=[0, 1], seed=[0, 1, 2]).load().to_netcdf(small)
+    notes = tmp_path / "notes.html"
+    notes.write_text("my notes\n", encoding="utf-8")
+    assert write_report(small, notes, force=True) == notes
+    first = notes.read_text(encoding="utf-8")
+    assert MARKER in first and "my notes" not in first
+    write_report(small, notes)  # a report is replaced without --force
+    assert notes.read_text(encoding="utf-8").count(MARKER) == 1
+    assert not list(tmp_path.glob(".notes.html.*"))  # no temporary file left
