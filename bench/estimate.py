@@ -82,7 +82,7 @@ def expected(study_path: str | Path, overrides: Sequence[str], store: Path,
 
 
 def timed(study_path: str | Path, overrides: Sequence[str], archive: Path, store: Path,
-          workers: int, cache_dir: Path) -> dict[str, Any]:
+          workers: int, cache_dir: Path | None) -> dict[str, Any]:
     """``repose run`` into ``store`` in a subprocess: wall time, task span, load."""
     cmd = [sys.executable, "-m", "workflows.cli", "run", str(study_path), "-o", str(archive),
            "--store", str(store), "--workers", str(workers), *_sets(overrides)]
@@ -109,7 +109,7 @@ def timed(study_path: str | Path, overrides: Sequence[str], archive: Path, store
 
 
 def pair(study_path: str | Path, first_set: Sequence[str], second_set: Sequence[str],
-         workers: int, root: Path, cache: Path) -> dict[str, Any]:
+         workers: int, root: Path, cache: Path | None) -> dict[str, Any]:
     """The first study on a fresh store, then the second estimated from it and run."""
     store = root / "store"
     out: dict[str, Any] = {}
