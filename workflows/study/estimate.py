@@ -13,9 +13,12 @@ ramp, collapse, …), two ratios of sums:
 - ``fill`` = Σ element-steps / Σ bound: the fraction of its bound a case really uses;
 - ``seconds_per_step`` = Σ wall time / Σ element-steps [s]: the speed of one worker.
 
+The records' start and end times and worker (host, pid) give a third figure, ``efficiency``:
+the share of their time the workers spent running cases and preparing packings, the rest
+being waits (the scheduler, packing and record files, a core taken by another process).
 ``estimate(cases, calibration, …)`` then predicts each remaining part as bound × fill ×
 seconds_per_step (kinds without records: bound / ``default_rate``, and says so) and divides the
-sum by the workers (never below the longest single case). Ratios of sums weight big cases
+sum by the workers and the efficiency (never below the longest single case). Ratios of sums weight big cases
 most, which is what a total needs; the fill assumes a case uses the same share of its bound as
 the stored cases of its kind did, which holds for studies like the stored ones (another seed,
 aspect or box of the same protocol), not for a change of the minimiser's cap or detector.
@@ -27,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
 from .case import CaseSpec, build_spec
@@ -72,6 +76,17 @@ class Sample:
     stage_id: str
     prep: Part
     protocol: Part
+    worker: str = ""
+    start: float = math.nan
+    end: float = math.nan
+
+
+def _time(iso: Any) -> float:
+    """POSIX seconds of an ISO 8601 time, NaN when there is none."""
+    try:
+        return datetime.fromisoformat(str(iso)).timestamp()
+    except ValueError:
+        return math.nan
 
 
 def _number(values: Mapping[str, Any], name: str) -> float | None:
@@ -102,7 +117,9 @@ def sample(record: Any) -> Sample | None:
         return None
     return Sample(str(record.stage_id),
                   Part(prep_key(spec), prep_bound, prep_steps, prep_s),
-                  Part(protocol_key(spec), proto_bound, steps, seconds))
+                  Part(protocol_key(spec), proto_bound, steps, seconds),
+                  f"{getattr(record, 'host', '')}:{getattr(record, 'pid', 0)}",
+                  _time(getattr(record, "started", "")), _time(getattr(record, "finished", "")))
 
 
 @dataclass(frozen=True)
@@ -153,6 +170,7 @@ class Calibration:
     prep: Mapping[str, Rate] = field(default_factory=dict)
     protocol: Mapping[str, Rate] = field(default_factory=dict)
     n_records: int = 0
+    efficiency: float | None = None
 
     def speed(self) -> float | None:
         """Element-steps/s of one worker over every stored part, None without records."""
@@ -162,18 +180,51 @@ class Calibration:
 
     def describe(self) -> str:
         """'tilt aqs: 24 records, 0.87% of the bound, 4.1e-08 s/element-step; …'."""
-        return "; ".join(f"{r.key}: {r.n} {'stages' if kind == 'prep' else 'cases'}, "
+        text = "; ".join(f"{r.key}: {r.n} {'stages' if kind == 'prep' else 'cases'}, "
                          f"{100 * r.fill:.3g}% of the bound, {r.seconds_per_step:.3g} "
                          "s/element-step"
                          for kind, rates in (("prep", self.prep), ("protocol", self.protocol))
                          for r in rates.values())
+        if self.efficiency is not None:
+            text += f"; workers busy {100 * self.efficiency:.0f}% of the time between cases"
+        return text
+
+
+def efficiency(samples: Sequence[Sample]) -> float | None:
+    """busy / available time of the workers that ran these cases, or None without timelines.
+
+    A worker process lives for one run, so the cases of one (host, pid) are one worker's
+    timeline, available from its first case's start to its last case's end. In that time the
+    workers ran the cases and prepared every packing but the first of each worker (made before
+    its first case; dask may run a packing on another worker than its cases, so packings are
+    counted over all workers together); the rest they waited — on the scheduler, on a packing
+    made elsewhere, on a core held by another process. Start-up is not counted.
+    """
+    by_worker: dict[str, list[Sample]] = {}
+    for s in samples:
+        if s.worker and math.isfinite(s.start) and math.isfinite(s.end) and s.end >= s.start:
+            by_worker.setdefault(s.worker, []).append(s)
+    if not by_worker:
+        return None
+    timed = [s for timeline in by_worker.values() for s in timeline]
+    available = sum(max(s.end for s in t) - min(s.start for s in t)
+                    for t in by_worker.values())
+    preps = {s.stage_id: s.prep.seconds for s in timed}
+    before = {min(t, key=lambda s: s.start).stage_id for t in by_worker.values()}
+    busy = (sum(s.end - s.start for s in timed) + sum(preps.values())
+            - sum(preps[sid] for sid in before))
+    if available <= 0 or busy <= 0:
+        return None
+    return min(1.0, busy / available)
 
 
 def calibrate(samples: Iterable[Sample | None]) -> Calibration:
-    """Fit the rates of the stored cases (each stage's preparation counted once)."""
+    """Fit the rates of the stored cases (each stage's preparation counted once) and the
+    workers' efficiency (``efficiency``)."""
     kept = [s for s in samples if s is not None]
     stages = {s.stage_id: s.prep for s in kept}  # cases of one stage share its packing
-    return Calibration(fit(stages.values()), fit(s.protocol for s in kept), len(kept))
+    return Calibration(fit(stages.values()), fit(s.protocol for s in kept), len(kept),
+                       efficiency(kept))
 
 
 @dataclass(frozen=True)
@@ -271,5 +322,6 @@ def estimate(specs: Sequence[tuple[str, str, CaseSpec]], calibration: Calibratio
         parts.append(cost)
     total = sum(parts)
     longest = max(parts, default=0.0)
-    return Estimate(max(total / max(1, workers), longest), total, tuple(sorted(used)),
+    eff = calibration.efficiency if used and calibration.efficiency else 1.0
+    return Estimate(max(total / max(1, workers) / eff, longest), total, tuple(sorted(used)),
                     tuple(sorted(missing)), n_cases, n_stages)

@@ -12,6 +12,7 @@ from workflows.study.estimate import (
     Rate,
     Sample,
     calibrate,
+    efficiency,
     estimate,
     fit,
     prep_key,
@@ -55,6 +56,29 @@ def test_calibrate_counts_a_shared_packing_once():
     assert Calibration().speed() is None
 
 
+def _timed(worker, stage, prep_s, start, end):
+    return Sample(stage, Part("lattice", 1.0, 1.0, prep_s), Part("tilt aqs", 1.0, 1.0, 1.0),
+                  worker, start, end)
+
+
+def test_efficiency_is_busy_time_over_the_workers_available_time():
+    samples = [
+        _timed("h:1", "s1", 1.0, 0.0, 2.0),  # worker 1's first case: its packing came before
+        _timed("h:1", "s2", 1.5, 4.0, 5.0),
+        _timed("h:1", "s2", 1.5, 5.5, 6.0),  # shares s2's packing: counted once
+        _timed("h:2", "s3", 1.0, 1.0, 3.0),  # worker 2's first case
+        _timed("h:2", "s4", 0.5, 3.5, 4.0),
+        _timed("", "s5", 1.0, 0.0, 1.0),  # no worker known: left out
+    ]
+    available = (6.0 - 0.0) + (4.0 - 1.0)
+    busy = (2.0 + 1.0 + 0.5 + 2.0 + 0.5) + (1.5 + 0.5)  # cases, then packings s2 and s4
+    assert efficiency(samples) == pytest.approx(busy / available)
+    assert efficiency([_timed("h:1", "s1", 1.0, float("nan"), 1.0)]) is None
+    # never above 1 (a packing made on a third worker that ran no case of its own)
+    assert efficiency([_timed("h:1", "a", 0.0, 0.0, 1.0), _timed("h:1", "b", 5.0, 1.0, 2.0)]
+                      ) == pytest.approx(1.0)
+
+
 def _record(case, **values):
     base = {"prep_element_steps": 2e5, "prep_wall_time": 0.1, "element_steps": 4e6,
             "run_time": 0.5}
@@ -64,10 +88,15 @@ def _record(case, **values):
 
 def test_sample_pairs_a_record_with_the_bounds_of_its_parameters(tiny):
     case = tiny.cases[0]
-    s = sample(_record(case))
+    rec = _record(case)
+    rec.host, rec.pid = "h", 7
+    rec.started, rec.finished = "2026-12-17T06:00:00.000+00:00", "2026-12-17T06:00:00.500+00:00"
+    s = sample(rec)
     prep_bound, proto_bound = case.spec.element_steps()
-    assert s == Sample(case.stage_id, Part("lattice", prep_bound, 2e5, 0.1),
-                       Part("tilt ramp", proto_bound, 4e6, 0.5))
+    assert (s.stage_id, s.prep, s.protocol) == (
+        case.stage_id, Part("lattice", prep_bound, 2e5, 0.1),
+        Part("tilt ramp", proto_bound, 4e6, 0.5))
+    assert s.worker == "h:7" and s.end - s.start == pytest.approx(0.5)
     assert sample(Record("x", "case", "failed", params=dict(case.params))) is None
     assert sample(_record(case, run_time=float("nan"))) is None
     unknown = _record(case)
@@ -88,6 +117,9 @@ def test_estimate_predicts_bound_times_fill_times_seconds_per_step(tiny):
     assert est.n_cases == 4 and est.n_stages == 4  # the tiny study: one packing per case
     assert est.cpu_seconds == pytest.approx(sum(want))
     assert est.seconds == pytest.approx(max(sum(want) / 2, max(want)))
+    # workers busy 80% of the time between cases: the time on the workers grows by 1 / 0.8
+    slow = estimate(specs, Calibration(cal.prep, cal.protocol, 4, efficiency=0.8), 1, 1e7)
+    assert slow.seconds == pytest.approx(sum(want) / 0.8)
     assert est.calibrated == ("lattice", "tilt ramp") and est.uncalibrated == ()
 
     # done cases are not counted; a saved packing costs no preparation
