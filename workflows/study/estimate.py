@@ -18,10 +18,11 @@ the share of their time the workers spent running cases and preparing packings, 
 being waits (the scheduler, packing and record files, a core taken by another process).
 ``estimate(cases, calibration, …)`` then predicts each remaining part as bound × fill ×
 seconds_per_step (kinds without records: bound / ``default_rate``, and says so) and divides the
-sum by the workers and the efficiency (never below the longest single case). Ratios of sums weight big cases
-most, which is what a total needs; the fill assumes a case uses the same share of its bound as
-the stored cases of its kind did, which holds for studies like the stored ones (another seed,
-aspect or box of the same protocol), not for a change of the minimiser's cap or detector.
+sum by the workers and the efficiency (never below the longest single case). Ratios of sums
+weight big cases most, which is what a total needs; the fill assumes a case uses the same
+share of its bound as the stored cases of its kind did, which holds for studies like the stored
+ones (another seed, aspect or box of the same protocol), not for a change of the minimiser's
+cap or detector; the efficiency, that the machine is as busy as it was then.
 Start-up (interpreter, Numba cache, dask workers) is not in the records and not estimated.
 """
 
