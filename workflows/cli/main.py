@@ -98,8 +98,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         # pandas sizes the columns (a long type such as a choice list no longer pushes the
         # rest of its row out of line); text left-aligned, as a reader scans it
         df = pd.DataFrame(rows, columns=["key", "type", "default", "description"])
-        left = {c: f"{{:<{int(df[c].str.len().max())}}}".format for c in df.columns}
-        text = df.to_string(index=False, justify="left", formatters=left)
+        align = {c: f"{{:<{int(df[c].str.len().max())}}}".format for c in df.columns}
+        text = df.to_string(index=False, justify="left", formatters=align)
         print("\n".join(line.rstrip() for line in text.splitlines()))
         return 0
     if not args.study:
@@ -150,11 +150,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print(f"expected time: uncalibrated (no finished case of this kind in {store_root}): "
               "the upper bound above")
     else:
-        left = (f"; {', '.join(est.uncalibrated)} uncalibrated (no records): at the bound "
+        rest = (f"; {', '.join(est.uncalibrated)} uncalibrated (no records): at the bound "
                 f"and {DEFAULT_RATE:.3g} element-steps/s" if est.uncalibrated else "")
         print(f"expected time: {_human_time(est.seconds)} on {workers} workers for the "
               f"{est.n_cases} cases and {est.n_stages} packings to run, calibrated from "
-              f"{calibration.n_records} records of the store ({calibration.describe()}){left}; "
+              f"{calibration.n_records} records of the store ({calibration.describe()}){rest}; "
               "start-up (Numba cache, dask workers) not included")
     return 0
 
