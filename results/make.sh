@@ -26,7 +26,7 @@ if [ -f runs/size.nc ]; then
   cp runs/size.nc $R/size.nc
   repose query runs/size.nc --mean-over seed theta_s theta_fraction surface_length_moved n_surface_grains > $R/size.txt
   for v in theta_s theta_fraction; do
-    repose plot line runs/size.nc --x size --hue aspect --var $v -o $R/size_$v.png
+    repose plot line runs/size.nc --x n_elements --hue aspect --var $v -o $R/size_$v.png
   done
 fi
 if [ -f runs/convergence_surface.nc ]; then

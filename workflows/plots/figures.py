@@ -197,12 +197,18 @@ def against_axis(
     value, e.g. the paper's Table I) is drawn as black stars. Returns the Axes.
     """
     plt = _pyplot()
+    # a member of a zipped axis (e.g. n_elements of a 'size' axis): drawn along that axis, in
+    # its order, labelled with the member's values
+    member = x not in ds.dims and x in ds.coords and ds[x].ndim == 1
+    if member:
+        ds = ds.swap_dims({ds[x].dims[0]: x})
     keep = [x] if hue is None else [hue, x]
     mean, std, _n = _seed_stats(ds, var, keep, seed_dim)
     if ax is None:
         _fig, ax = plt.subplots(figsize=(5, 3.6))
     xv = np.asarray(mean[x].values)
-    pos = xv.astype(float) if xv.dtype.kind in "fiu" else np.arange(xv.size, dtype=float)
+    numeric = xv.dtype.kind in "fiu" and not member
+    pos = xv.astype(float) if numeric else np.arange(xv.size, dtype=float)
     groups = [(None, mean, std)] if hue is None else [
         (h, mean.isel({hue: i}), std.isel({hue: i})) for i, h in
         enumerate(np.asarray(mean[hue].values).tolist())]
@@ -216,7 +222,7 @@ def against_axis(
         if ref:
             ax.plot([p for p, _ in ref], [f * r for _, r in ref], "k*", markersize=12,
                     label=reference_label, zorder=5)
-    if xv.dtype.kind not in "fiu":
+    if not numeric:
         ax.set_xticks(pos, _ticks(xv))
     elif _integer_axis(xv):  # ticks at the whole values only (aspect 1, 2, 3, never 1.25)
         from matplotlib.ticker import MaxNLocator

@@ -126,3 +126,17 @@ def test_integer_axis_has_integer_ticks(table1, dtype):
     ticks = ax.get_xticks()
     np.testing.assert_array_equal(ticks, [1.0, 2.0, 3.0])  # never 1.25
     assert [x.get_text() for x in ax.get_xticklabels()] == ["1", "2", "3"]
+
+
+def test_a_member_of_a_zipped_axis_is_drawn_along_it_in_order():
+    """--x n_elements on a zipped 'size' axis: the points in the axis's order, labelled with the
+    member's values (not the zip index)."""
+    y = np.array([[30.0, 31.0], [44.0, 45.0], [29.0, 29.5]])
+    ds = xr.Dataset({"theta_s": (("size", "seed"), y, {"units": "degree"})},
+                    coords={"size": [0, 1, 2], "n_elements": ("size", [705, 243, 2009]),
+                            "seed": [0, 1]})
+    ax = plots.against_axis(ds, "n_elements")
+    line = ax.containers[0].lines[0]
+    np.testing.assert_allclose(line.get_xdata(), [0, 1, 2])
+    np.testing.assert_allclose(line.get_ydata(), [30.5, 44.5, 29.25])
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["705", "243", "2009"]
