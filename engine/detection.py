@@ -276,6 +276,8 @@ class Detectors:
         self.surface = SurfaceDetector(settings, radius, state)
         self.theta: dict[str, float] = {k: math.nan for k in DETECTOR_KINDS}
         self.reason: dict[str, str] = {k: "max_angle" for k in DETECTOR_KINDS}
+        if self.surface.grains.size == 0:  # (a pile narrower than its wall margins) say why
+            self.reason["surface"] = "no_surface_grains"
 
     @property
     def decisive(self) -> str:

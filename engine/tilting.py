@@ -179,7 +179,8 @@ class TiltResult:
         metadata=_meta("1", "grains the surface detector watches")
     )
     reason: str = field(
-        metadata=_meta("", "what fired: displacement, moving_at_cap, not_converged, max_angle")
+        metadata=_meta("", "what fired: displacement, moving_at_cap, not_converged; or why "
+                           "nothing did: max_angle, no_surface_grains")
     )
     history_theta: NDArray[np.float64] = field(metadata=_meta("degree", "tilt angle of each row"))
     history_fraction: NDArray[np.float64] = field(
