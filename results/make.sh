@@ -46,7 +46,7 @@ if [ -f runs/aspect.nc ]; then
   repose query runs/aspect.nc --mean-over seed theta_s theta_fraction p_d_bulk > $R/aspect.txt
   repose plot phase runs/aspect.nc --x spacing --y aspect -o $R/aspect_phase.png
   repose plot line runs/aspect.nc --x aspect_ratio --with runs/table1.nc --paper -o $R/aspect_theta_s.png
-  repose plot line runs/aspect.nc --x spacing --hue aspect --var p_d_bulk -o $R/aspect_p_d_bulk.png
+  repose plot line runs/aspect.nc --x aspect_ratio --with runs/table1.nc --var p_d_bulk -o $R/aspect_p_d_bulk.png
 fi
 if [ -f runs/detector.nc ]; then
   cp runs/detector.nc $R/detector.nc

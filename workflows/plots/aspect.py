@@ -52,9 +52,12 @@ def _lines(ds: Any, var: str, seed_dim: str, label: str) -> list[tuple[str, Any,
     mean, std, _n = _seed_stats(ds, var, keep, seed_dim)
     out = []
     if "spacing" in mean.dims:  # a line per n along its spacings
+        prep = "" if "preparation" in ds.dims else (
+            json.loads(str(ds.attrs.get("base_parameters", "{}"))).get("scene.preparation", ""))
         for n in np.asarray(mean["aspect"].values).tolist():
             sel = {"aspect": n}
-            out.append((f"{label}n = {n}", np.asarray(ratio.sel(sel).values, float),
+            name = f"{label}n = {n}" + (f", preparation = {prep}" if prep else "")
+            out.append((name, np.asarray(ratio.sel(sel).values, float),
                         np.asarray(mean.sel(sel).values, float),
                         np.asarray(std.sel(sel).values, float)))
         return out
