@@ -7,7 +7,9 @@ OS-level lock (``filelock.FileLock``: ``flock``/``fcntl`` on POSIX) on
 lock it looks in the store first: a record (or packing) another run finished meanwhile is
 returned as it is instead of being computed again; otherwise the case is computed, written
 atomically (``store``) and the lock released. A second run that reaches a case the first is
-computing waits on its lock, then reuses the record.
+computing waits on its lock, then reuses the record. A stored record that is damaged
+(``store.CorruptRecord``) is moved to ``STORE/corrupt/`` under the claim and the case computed
+again.
 
 Why an OS lock rather than a lock *file* whose presence means "taken": the kernel releases an
 ``flock`` when the holding process dies, SIGKILL included, so a killed run never leaves a stale
@@ -28,7 +30,7 @@ from ..study import identity
 from ..study.case import CaseSpec
 from . import packings
 from .records import Record
-from .store import Store
+from .store import CorruptRecord, Store
 from .tasks import run_case, run_stage
 
 LOCKS_DIR = "locks"
@@ -74,6 +76,9 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
     with claim(store_root, case_id):
         try:
             old = store.get(case_id)
+        except CorruptRecord:  # damaged on disk: kept aside for a look, computed again
+            store.set_aside(case_id)
+            old = None
         except KeyError:
             old = None
         if old is not None and _reusable(old, redo):

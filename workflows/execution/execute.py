@@ -5,7 +5,28 @@ hold yet (``resume=True``, the default), writes each finished case to the store 
 (atomically, see ``store``), saves each new packing (``packings``), and finally assembles and
 writes the archive (atomically, see ``archive``). A case that fails or blows up is recorded with
 its status and reason and the study goes on. Killing the run at any moment loses only the cases
-still running; running it again runs only what is missing.
+still running; running it again runs only what is missing. What each fault leaves behind (kill
+-9, Ctrl-C, SIGTERM, a dead worker, a damaged record, a full disk) is summed up in the README,
+"What survives what".
+
+Worker deaths (retry policy): a dask worker process that dies while it runs a case (killed, out
+of memory, a crash) is restarted by its nanny and the scheduler gives the case to a worker
+again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three times
+(``distributed.scheduler.allowed-failures`` of the LocalCluster's scheduler; a ``--scheduler``
+keeps its own setting). A case whose every attempt killed its worker is recorded 'failed' with
+the reason "worker died: KilledWorker: …" and the study goes on; ``--retry-failed`` runs it
+again. A case's claim (``claims``) is an OS lock, released by the kernel when its worker dies,
+so the retry is not blocked by it. Packings of saved stages are loaded by a task, not scattered
+from here, so the scheduler can load them again when the worker holding one dies.
+
+Ctrl-C: the LocalCluster's worker processes are started with SIGINT blocked
+(``_local_cluster``), so a terminal's Ctrl-C (SIGINT to the whole process group) reaches only
+the run, which writes the archive of what is done and closes the cluster; no worker prints a
+``KeyboardInterrupt`` traceback.
+
+A store write that fails (``errors.WriteFailed``: full disk, quota) stops the run at once; the
+archive of what the store holds is still written if it can be, and ``errors.RunStopped`` says
+what was written and where.
 
 Parallelism (style §3.8–3.9): the Numba cache is warmed in this process (``engine.warm_up``)
 before any worker starts, so workers only read it. By default a ``LocalCluster`` with one worker
@@ -38,9 +59,9 @@ from ..study.grid import Case
 from ..study.loader import Study
 from . import packings, provenance
 from .claims import run_case_claimed, run_stage_claimed, stage_record
-from .errors import Interrupted, RunError
+from .errors import Interrupted, RunError, RunStopped, WriteFailed
 from .records import Record
-from .store import Store
+from .store import CorruptRecord, Store
 
 WORKER_ENV = {
     "NUMBA_NUM_THREADS": "1",
@@ -161,6 +182,10 @@ def _dashboard_ok() -> bool:
 
 
 SCHEDULER_TIMEOUT = 5.0  # [s] to reach a --scheduler before the run is refused
+# times a case is given to a worker again after the worker running it died (the module
+# docstring): once is a worker lost to something else (a kill, a neighbour's memory); a case
+# that kills three workers in a row kills the next one too
+WORKER_RETRIES = 2
 
 
 def check_workers(workers: int | None) -> None:
@@ -215,10 +240,11 @@ def connect(scheduler: str) -> Any:
                        f"({e}); nothing was run, no archive written") from e
 
 
-def start_client(workers: int | None, scheduler: str | None,
-                 client: Any = None) -> tuple[Any, Any, str]:
+def start_client(workers: int | None, scheduler: str | None, client: Any = None,
+                 worker_retries: int = WORKER_RETRIES) -> tuple[Any, Any, str]:
     """(client, cluster or None, dashboard address) for a LocalCluster or a scheduler address
-    (``client``: one already connected to it)."""
+    (``client``: one already connected to it). ``worker_retries``: the LocalCluster
+    scheduler's allowed failures (module docstring)."""
     from distributed import Client
 
     if scheduler:
@@ -226,38 +252,85 @@ def start_client(workers: int | None, scheduler: str | None,
         return client, None, client.dashboard_link if _dashboard_ok() else ""
     check_workers(workers)
     n = workers or default_workers()
-    cluster = _local_cluster(n)
-    client = Client(cluster)
+    cluster = _local_cluster(n, worker_retries)
+    try:
+        client = Client(cluster)
+    except BaseException:  # a Ctrl-C meanwhile: leave no cluster running
+        cluster.close()
+        raise
     return client, cluster, client.dashboard_link if _dashboard_ok() else ""
 
 
-def _local_cluster(n: int) -> Any:
+def _local_cluster(n: int, worker_retries: int = WORKER_RETRIES) -> Any:
+    """A LocalCluster of ``n`` worker processes that a terminal's Ctrl-C does not reach.
+
+    Ctrl-C sends SIGINT to the whole foreground process group, the worker processes too; a
+    worker that takes it dies printing a ``KeyboardInterrupt`` traceback (multiprocessing's
+    "Process Dask Worker process (from Nanny)"), at any moment from its start on. Only the run
+    should act on it: it writes the archive of what is done and closes the cluster, which stops
+    the workers. So SIGINT is blocked in this thread while the cluster starts: its threads
+    inherit the mask, the worker processes they spawn (now, and when a nanny restarts a dead
+    worker) inherit it across fork and exec, and Python leaves it alone, so SIGINT stays pending
+    in the workers and is never delivered. SIGTERM and SIGKILL reach them as before. (Making
+    the workers ignore SIGINT from a dask preload, as tried first, leaves the seconds of each
+    worker's start-up open.) A Ctrl-C or SIGTERM that comes while the cluster starts is held
+    and acted on once it is up: the cluster is closed and the signal raised again.
+    """
+    import signal
+    import threading
+    from multiprocessing import resource_tracker
+
     from distributed import LocalCluster
 
-    return LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address="127.0.0.1:0",  # a free loopback port (the HTTP server runs anyway)
-        silence_logs=logging.ERROR,
-        env=dict(WORKER_ENV),
-    )
+    # multiprocessing starts its resource tracker once, from the first thread that spawns a
+    # process, and unblocks SIGINT in that thread afterwards: started here first, it leaves
+    # the cluster's threads alone
+    resource_tracker.ensure_running()
+    caught: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, lambda signum, _frame: caught.append(signum))
+                    for sig in held}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",  # a free loopback port (the HTTP server runs)
+            silence_logs=logging.ERROR,
+            env=dict(WORKER_ENV),
+            scheduler_kwargs={"allowed_failures": worker_retries},
+        )
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending Ctrl-C: to `caught`
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+    if caught:
+        cluster.close()
+        signal.raise_signal(caught[0])  # its own handler now (the CLI's: KeyboardInterrupt)
+    return cluster
 
 
-def _todo(study: Study, store: Store, resume: bool, retry_failed: bool) -> tuple[list[Case], int]:
-    """Distinct cases to run now, and how many distinct cases are already finished."""
+def _todo(study: Study, store: Store, resume: bool, retry_failed: bool,
+          corrupt: list[CorruptRecord]) -> tuple[list[Case], int]:
+    """Distinct cases to run now, and how many distinct cases are already finished.
+
+    A stored record that is damaged (``CorruptRecord``) is not finished: its case is run again
+    (the worker sets the file aside under the case's claim) and the record is appended to
+    ``corrupt``."""
     unique: dict[str, Case] = {}
     for c in study.cases:
         unique.setdefault(c.case_id, c)
     done = store.done_ids()
     if not resume:
         return list(unique.values()), 0
-    todo = [c for cid, c in unique.items() if cid not in done]
+    intact = store.records((cid for cid in unique if cid in done), corrupt)
+    todo = [c for cid, c in unique.items() if cid not in intact]
     if retry_failed:
-        again = [c for cid, c in unique.items()
-                 if cid in done and store.get(cid).status != "ok"]
-        todo += again
+        todo += [c for cid, c in unique.items() if cid in intact and intact[cid].status != "ok"]
     return todo, len(unique) - len(todo)
 
 
@@ -273,6 +346,7 @@ def run_study(
     command: str = "",
     archive_only: bool = False,
     force: bool = False,
+    worker_retries: int = WORKER_RETRIES,
 ) -> RunSummary:
     """Run what is missing of a study and write its archive.
 
@@ -289,6 +363,8 @@ def run_study(
         archive_only: run nothing; write the archive of the cases the store already holds
             (the others are 'missing').
         force: replace ``archive_path`` even when it is not an archive of this study.
+        worker_retries: times a case is given to a LocalCluster worker again after the worker
+            running it died (module docstring).
 
     Returns:
         RunSummary.
@@ -296,6 +372,9 @@ def run_study(
     Raises:
         RunError: a bad worker count, an unreachable scheduler, or an ``archive_path`` that
             is another file (``check_output``), before anything is written.
+        Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
+            is done was written.
+        RunStopped: a store or archive write failed (full disk); what could be written was.
     """
     check_workers(workers)
     if not force:
@@ -303,11 +382,15 @@ def run_study(
     t_start = time.monotonic()
     started = provenance.now()
     store = Store(store_root or default_store(archive_path))
-    todo, n_reused = _todo(study, store, resume, retry_failed)
+    corrupt: list[CorruptRecord] = []
+    todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
     if archive_only:
         todo = []
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)
     progress = Progress(len(todo), stream)
+    for bad in corrupt:
+        progress.message(f"damaged record ({bad.why}): {bad.path}; "
+                         + ("left out of the archive" if archive_only else "computed again"))
     if stream is not None:
         progress.message(
             f"study {study.name}: {summary.n_cases} cases, {n_reused} already in "
@@ -342,26 +425,68 @@ def run_study(
             summary.n_stages_prepared += 1
 
     stopped: KeyboardInterrupt | None = None
+    write_error: WriteFailed | None = None
     try:
         if todo:
             if workers == 0 and not scheduler:
                 _run_here(study, todo, store, finish, save_stage, summary, redo)
             else:
                 _run_dask(study, todo, store, finish, save_stage, summary, workers, scheduler,
-                          progress, client, redo)
+                          progress, client, redo, worker_retries)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
+    except WriteFailed as e:  # full disk: every further write fails too; archive what is done
+        write_error = e
     finally:
         summary.elapsed = time.monotonic() - t_start
-        records = store.records(c.case_id for c in study.cases)
+        left_out: list[CorruptRecord] = []
+        records = store.records((c.case_id for c in study.cases), left_out)
+        said = {b.path for b in corrupt} if archive_only else set()
+        for bad in left_out:  # damaged and not computed again (stopped, --archive-only)
+            if bad.path not in said:
+                progress.message(f"damaged record ({bad.why}): {bad.path}; left out of the "
+                                 "archive")
         attrs = provenance.collect(study, started, provenance.now(), command)
         ds = dataset.build_dataset(study, records, attrs)
-        summary.archive = dataset.write_archive(ds, archive_path)
+        archive_error: WriteFailed | None = None
+        try:
+            summary.archive = dataset.write_archive(ds, archive_path)
+        except (OSError, RuntimeError) as e:  # netCDF reports a full disk as "HDF error"
+            archive_error = _write_error(Path(archive_path), e)
+            summary.archive = None
+    if write_error is not None or archive_error is not None:
+        cause = write_error if write_error is not None else archive_error
+        assert cause is not None
+        raise RunStopped(cause, store.root, len(records), summary.n_cases, summary.archive,
+                         "" if archive_error is None or archive_error is cause
+                         else archive_error.describe()) from cause
     if stopped is not None:
+        assert summary.archive is not None
         raise Interrupted(str(stopped) or "interrupted", summary.archive, store.root,
                           len(records), summary.n_cases
                           ) from stopped
     return summary
+
+
+LOW_SPACE = 1 << 20  # [bytes] free below which a failed netCDF write is taken for a full disk
+
+
+def _write_error(path: Path, e: BaseException) -> WriteFailed:
+    """A failed archive write as a ``WriteFailed`` naming the file. netCDF reports a full disk
+    as "NetCDF: HDF error", without an errno: the free space of the file system tells."""
+    import errno
+    import shutil
+
+    if isinstance(e, OSError) and e.errno:
+        return WriteFailed(e.errno, e.strerror or str(e), str(path))
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        free = None
+    if free is not None and free < LOW_SPACE:
+        return WriteFailed(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({free} bytes free; "
+                                         f"netCDF: {e})", str(path))
+    return WriteFailed(errno.EIO, f"{type(e).__name__}: {e}", str(path))
 
 
 def _stage_record(store: Store, stage_id: str) -> Record | None:
@@ -401,12 +526,13 @@ def _by_stage(todo: list[Case]) -> dict[str, list[Case]]:
 def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               save_stage: Callable, summary: RunSummary, workers: int | None,
               scheduler: str | None, progress: Progress, client: Any = None,
-              redo: str = "none") -> None:
+              redo: str = "none", worker_retries: int = WORKER_RETRIES) -> None:
     from distributed import as_completed
+    from distributed.scheduler import KilledWorker
 
     warm = warm_cache()
     progress.message(f"numba cache warm ({warm:.1f} s)")
-    client, cluster, dash = start_client(workers, scheduler, client)
+    client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
     summary.dashboard = dash
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
@@ -416,17 +542,14 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         token = uuid.uuid4().hex[:8]
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():
-            saved = _stage_record(store, stage_id)
-            if saved is not None:
-                stage_f = client.scatter(saved, hash=False)
-                summary.n_stages_reused += 1
-            else:
-                claimed_f = client.submit(run_stage_claimed, str(store.root), group[0].spec,
-                                          stage_id, key=f"stage-{stage_id}-{token}",
-                                          pure=False)
-                futures[claimed_f] = ("stage", stage_id)
-                stage_f = client.submit(stage_record, claimed_f,
-                                        key=f"stage-record-{stage_id}-{token}", pure=False)
+            # a saved packing is loaded by this task too (under the stage's claim): a task's
+            # result can be computed again when the worker holding it dies, scattered data
+            # cannot
+            claimed_f = client.submit(run_stage_claimed, str(store.root), group[0].spec,
+                                      stage_id, key=f"stage-{stage_id}-{token}", pure=False)
+            futures[claimed_f] = ("stage", stage_id)
+            stage_f = client.submit(stage_record, claimed_f,
+                                    key=f"stage-record-{stage_id}-{token}", pure=False)
             for c in group:
                 f = client.submit(run_case_claimed, str(store.root), c.spec, c.case_id,
                                   stage_f, dict(c.point), dict(c.params), redo,
@@ -437,6 +560,8 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
             if kind == "stage":
                 try:
                     save_stage(*fut.result())
+                except WriteFailed:
+                    raise
                 except Exception as e:  # the cases of this stage report it
                     progress.message(f"preparation {what} did not finish: {e!r}")
                 fut.release()
@@ -444,9 +569,16 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
             reused = False
             try:
                 rec, reused = fut.result()
-            except Exception as e:  # a worker died, the task was lost: record it, go on
-                rec = Record(what.case_id, "case", "failed",
-                             reason=f"task error: {type(e).__name__}: {e}",
+            except WriteFailed:
+                raise
+            except Exception as e:  # the task was lost: record it, go on
+                if isinstance(e, KilledWorker):
+                    why = (f"worker died: KilledWorker: the worker process running it died "
+                           f"{e.allowed_failures + 1} times (killed, out of memory or a "
+                           "crash; retried each time)")
+                else:
+                    why = f"task error: {type(e).__name__}: {e}"
+                rec = Record(what.case_id, "case", "failed", reason=why,
                              stage_id=what.stage_id, started=provenance.now(),
                              finished=provenance.now(), point=dict(what.point),
                              params=dict(what.params), code=identity.code_version())

@@ -2,23 +2,24 @@
 
 Contract: ``save_packing(path, stage)`` writes the arrays of ``engine.Packing.to_arrays()`` and
 the stage's record (its ``prep_*`` variables with their metadata) to one netCDF file, atomically
-(temporary file + ``os.replace``); ``load_packing(path)`` gives back a stage ``Record`` whose
-``arrays`` equal the saved ones exactly (float64/int64 values, shapes, scalars and strings).
-Arrays become variables whose dimensions are named by their lengths (``d1043``, ``d2``; a square
-array's second axis ``d2_1``), so arrays of equal length share a dimension; scalars are 0-d
-variables; strings are attributes. The file opens with plain ``xr.open_dataset``.
+(``store.write_atomic``: temporary file, fsync, ``os.replace``; a failed write raises
+``errors.WriteFailed``); ``load_packing(path)`` gives back a stage ``Record`` whose ``arrays``
+equal the saved ones exactly (float64/int64 values, shapes, scalars and strings). Arrays become
+variables whose dimensions are named by their lengths (``d1043``, ``d2``; a square array's
+second axis ``d2_1``), so arrays of equal length share a dimension; scalars are 0-d variables;
+strings are attributes. The file opens with plain ``xr.open_dataset``.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .records import Record
+from .store import write_atomic
 
 STR_PREFIX = "str:"
 KIND_ATTR = "repose_kind"
@@ -57,15 +58,14 @@ def save_packing(path: str | Path, stage: Record) -> Path:
     ds = _encode(stage.arrays)
     ds.attrs["stage_record"] = json.dumps(stage.to_dict(), allow_nan=True)
     ds.attrs["title"] = f"repose prepared packing, stage {stage.id}"
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     encoding = {k: {"_FillValue": None} for k in ds.data_vars}
-    ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    # the file is made in memory and written by the store's atomic writer (temporary file,
+    # fsync, rename): a full disk is then an OSError naming the file (``WriteFailed``), where
+    # netCDF says only "HDF error", and no half-written file is left behind; in memory xarray
+    # also takes no lock (in a dask worker it would take a cluster-wide one on a file name)
+    data = bytes(ds.to_netcdf(engine="netcdf4", encoding=encoding))
+    write_atomic(Path(path), data, replace=True)
+    return Path(path)
 
 
 def load_packing(path: str | Path) -> Record:

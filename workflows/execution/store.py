@@ -9,21 +9,81 @@ at any instant (SIGKILL included) leaves at most a stray temporary file, which i
 removed on the next open. The done-id index is the set of final names, so it can never
 disagree with the files. ``ROOT/locks/`` holds the claims of ``claims`` (one empty lock file per
 case or stage, locked while a run computes it).
+
+Each record carries the SHA-256 of its content (key ``sha256``: of the record's canonical JSON,
+sorted keys). ``get`` checks it, so a record damaged after it was written (truncated, bytes
+changed, not JSON) raises ``CorruptRecord`` instead of being read: the run computes the case
+again (``claims`` moves the damaged file to ``ROOT/corrupt/`` first) and the archive never holds
+it. Records written before checksums existed are read when they parse and name their case.
+A write that fails (full disk, quota) raises ``errors.WriteFailed`` naming the file; its
+temporary file is removed, so no half-written record is ever visible.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .records import Record
+from .errors import WriteFailed
+from .records import STATUSES, Record
 
 TMP_SUFFIX = ".tmp"
+CHECKSUM_KEY = "sha256"
+CORRUPT_DIR = "corrupt"
+
+
+class CorruptRecord(KeyError):
+    """A stored record that cannot be read back intact: no usable record for this case (a
+    ``KeyError``, as for a case without a record), with the file and why.
+
+    Attributes:
+        path: the record file; why: what is wrong with it.
+    """
+
+    def __init__(self, path: Path, why: str) -> None:
+        super().__init__(str(path), why)
+        self.path, self.why = Path(path), why
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.why}"
+
+
+def _canonical(d: Any) -> bytes:
+    return json.dumps(d, default=_json_default, allow_nan=True, sort_keys=True,
+                      separators=(",", ":")).encode("utf-8")
+
+
+def encode_record(d: dict[str, Any]) -> bytes:
+    """A record's file content: its canonical JSON with the SHA-256 of that JSON added."""
+    body = _canonical(d)
+    plain = json.loads(body)  # the values as a reader sees them (numpy scalars now numbers)
+    plain[CHECKSUM_KEY] = hashlib.sha256(body).hexdigest()
+    return _canonical(plain)
+
+
+def decode_record(data: bytes, path: Path) -> dict[str, Any]:
+    """The record dict of a file's content, checked; ``CorruptRecord`` when it is damaged."""
+    try:
+        d = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise CorruptRecord(path, f"not readable JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise CorruptRecord(path, f"not a record (a JSON {type(d).__name__})")
+    digest = d.pop(CHECKSUM_KEY, None)
+    if digest is not None and hashlib.sha256(_canonical(d)).hexdigest() != digest:
+        raise CorruptRecord(path, "checksum mismatch (the content changed after it was "
+                                  "written)")
+    if d.get("id") != path.stem or d.get("kind") != "case" or d.get("status") not in STATUSES:
+        raise CorruptRecord(path, f"not the record of case {path.stem} (id {d.get('id')!r}, "
+                                  f"kind {d.get('kind')!r}, status {d.get('status')!r})")
+    return d
 
 
 def _json_default(value: Any) -> Any:
@@ -46,15 +106,26 @@ def write_atomic(path: Path, data: bytes, replace: bool = True) -> bool:
 
     Returns:
         True when the file was written, False when it existed and ``replace`` is False.
+
+    Raises:
+        WriteFailed: the data could not be written (full disk, quota, read-only), naming
+            ``path``; nothing is left behind (the temporary file is removed).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}{TMP_SUFFIX}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
     try:
+        return _write_then_link(path, tmp, data, replace)
+    except OSError as e:
+        raise WriteFailed(e.errno, e.strerror or str(e), str(path)) from e
+
+
+def _write_then_link(path: Path, tmp: Path, data: bytes, replace: bool) -> bool:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         if replace:
             os.replace(tmp, path)
         else:
@@ -125,18 +196,40 @@ class Store:
         Raises:
             KeyError: no record for this id.
         """
+        path = self.path(case_id)
         try:
-            text = self.path(case_id).read_text(encoding="utf-8")
+            data = path.read_bytes()
         except FileNotFoundError as e:
             raise KeyError(case_id) from e
-        return Record.from_dict(json.loads(text))
+        except OSError as e:  # an I/O error reading it: as unusable as a damaged file
+            raise CorruptRecord(path, f"cannot be read ({e.strerror or e})") from None
+        return Record.from_dict(decode_record(data, path))
 
-    def records(self, case_ids: Iterable[str]) -> dict[str, Record]:
-        """Stored records of those ids that have one."""
+    def set_aside(self, case_id: str) -> Path | None:
+        """Move a case's (damaged) record to ``ROOT/corrupt/`` so it is computed again; the
+        new path, or None when there was no file. Call it under the case's claim."""
+        src = self.path(case_id)
+        dst = self.root / CORRUPT_DIR / f"{src.stem}.{time.strftime('%Y%m%dT%H%M%S')}.json"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.replace(src, dst)
+        except FileNotFoundError:
+            return None
+        return dst
+
+    def records(self, case_ids: Iterable[str],
+                corrupt: list[CorruptRecord] | None = None) -> dict[str, Record]:
+        """Stored records of those ids that have an intact one (a damaged record is left out,
+        and appended to ``corrupt`` when given)."""
         out = {}
         for cid in case_ids:
-            with contextlib.suppress(KeyError):
+            try:
                 out[cid] = self.get(cid)
+            except CorruptRecord as e:
+                if corrupt is not None and all(c.path != e.path for c in corrupt):
+                    corrupt.append(e)
+            except KeyError:
+                continue
         return out
 
     def put(self, record: Record, replace: bool = False) -> bool:
@@ -151,8 +244,8 @@ class Store:
         """
         if record.kind != "case":
             raise ValueError(f"Store.put: record kind {record.kind!r}; allowed: 'case'")
-        data = json.dumps(record.to_dict(), default=_json_default, allow_nan=True).encode("utf-8")
-        return write_atomic(self.path(record.id), data, replace=replace)
+        return write_atomic(self.path(record.id), encode_record(record.to_dict()),
+                            replace=replace)
 
     def measured(self, limit: int = 500) -> tuple[float | None, float | None]:
         """(median element-steps/s, median element-steps per case incl. its preparation) of

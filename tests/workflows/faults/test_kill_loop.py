@@ -1,0 +1,128 @@
+"""SIGKILL of ``repose run`` at 20 random moments over a 12-case study, restarting after each:
+no finished case lost or computed again, no unreadable archive, and at the end the study is
+complete with the results of a run that was never killed."""
+
+from __future__ import annotations
+
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import pytest
+import xarray as xr
+from fault_helpers import FAULTS, lock_holders, record_files
+from study_helpers import REPO, cli_env, timing_free
+
+from workflows.archive.dataset import NotAnArchive, open_archive
+from workflows.execution.store import Store
+
+pytestmark = pytest.mark.faults
+
+KILLS = 20
+SEED = 14  # the RNG of the kill moments (issue 14)
+
+
+def _cmd(out: Path) -> list[str]:
+    # --workers 0: the run computes its cases itself, so the kill lands in a case (not only in
+    # a process that hands cases to workers) and /proc/locks tells which one it was in
+    return [sys.executable, "-m", "workflows.cli", "run", str(FAULTS), "-o", str(out),
+            "--workers", "0", "-q"]
+
+
+def _epoch(iso: str) -> float:
+    return datetime.fromisoformat(iso).timestamp()
+
+
+def _phases(store: Path, t0: float, t1: float) -> tuple[float, float, float]:
+    """(start-up, cases, archive and exit) [s] of an uninterrupted run, from its records."""
+    recs = Store(store, clean=False).records(p.stem for p in (store / "cases").glob("*.json"))
+    first = min(_epoch(r.started) for r in recs.values())
+    last = max(_epoch(r.finished) for r in recs.values())
+    return first - t0, last - first, t1 - last
+
+
+def _where(store: Path, pid: int, case_ids: set[str]) -> str:
+    """What the run was doing at this instant: in a case, in a packing, or elsewhere."""
+    held = {k for k, pids in lock_holders(store / "locks").items() if pid in pids} if (
+        store / "locks").exists() else set()
+    if held & case_ids:
+        return "case"
+    return "packing" if held else "other"
+
+
+def _check_archive(out: Path, records: dict) -> None:
+    if not out.exists():
+        return
+    try:
+        ds = open_archive(out)  # raises NotAnArchive on a truncated or foreign file
+    except NotAnArchive as e:
+        pytest.fail(f"unreadable archive after a kill: {e}")
+    archived = {str(i) for i, s in zip(ds.case_id.values.ravel(), ds.status.values.ravel(),
+                                       strict=True) if s != "missing"}
+    assert archived <= {name[:-5] for name in records}  # only cases the store holds
+
+
+def test_twenty_kills_lose_nothing(tmp_path):
+    # the uninterrupted reference, which also times the run's phases
+    ref_out = tmp_path / "ref" / "faults.nc"
+    t0 = time.time()
+    r = subprocess.run(_cmd(ref_out), cwd=REPO, env=cli_env(), capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    startup, cases, tail = _phases(ref_out.parent / "store", t0, time.time())
+    per_case = cases / 12
+
+    out, store = tmp_path / "run" / "faults.nc", tmp_path / "run" / "store"
+    rng = random.Random(SEED)
+    seen: dict[str, tuple[int, int, bytes]] = {}
+    case_ids = {p.stem for p in (ref_out.parent / "store" / "cases").glob("*.json")}
+    landed = {"case": 0, "packing": 0, "other": 0, "after exit": 0}
+    t_loop = time.monotonic()
+    for _k in range(KILLS):
+        left = 12 - len(seen)
+        # a moment anywhere in this run's expected duration: start-up, the cases left, archive
+        moment = rng.uniform(0.0, startup + left * per_case + tail)
+        proc = subprocess.Popen(_cmd(out), cwd=REPO, env=cli_env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            time.sleep(moment)
+            if proc.poll() is None:
+                landed[_where(store, proc.pid, case_ids)] += 1
+                os.kill(proc.pid, signal.SIGKILL)
+            else:
+                landed["after exit"] += 1
+            _, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode in (0, -signal.SIGKILL), err
+        now = record_files(store) if (store / "cases").exists() else {}
+        # every record seen before is still there, the same file (not recomputed)
+        assert all(now.get(k) == v for k, v in seen.items())
+        st = Store(store, clean=False)
+        assert all(st.get(name[:-5]).status == "ok" for name in now)  # every record intact
+        _check_archive(out, now)
+        seen = now
+    loop_time = time.monotonic() - t_loop
+
+    r = subprocess.run(_cmd(out), cwd=REPO, env=cli_env(), capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    n_kept = len(seen)
+    # the final run reports what the runs before it finished as reused, not run again
+    assert re.search(fr"12 cases: {n_kept} reused, {12 - n_kept} run now", r.stdout), r.stdout
+    final = record_files(store)
+    assert len(final) == 12 and all(final[k] == v for k, v in seen.items())
+    xr.testing.assert_identical(timing_free(xr.open_dataset(out)),
+                                timing_free(xr.open_dataset(ref_out)))
+    print(f"kills: {KILLS} ({landed}); records before the final run: {n_kept}; "
+          f"reference run phases {startup:.1f} / {cases:.1f} / {tail:.1f} s; "
+          f"kill loop {loop_time:.0f} s")
+    assert landed["case"] >= 1  # the moments are spread enough to land in cases at all
