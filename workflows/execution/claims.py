@@ -60,7 +60,7 @@ def _reusable(rec: Record, redo: str) -> bool:
 
 def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Record,
                      point: Mapping[str, Any], params: Mapping[str, Any],
-                     redo: str = "none") -> tuple[Record, bool]:
+                     redo: str = "none", run_id: str = "") -> tuple[Record, bool]:
     """Run one case under its claim and write its record to the store.
 
     Args:
@@ -68,6 +68,7 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
         spec, case_id, stage: as ``tasks.run_case``.
         point, params: the case's grid coordinates and values, kept in the record.
         redo: which stored records are computed again: 'none', 'failed' or 'all'.
+        run_id: the calling run's id, kept in the record (``Record.run_id``).
 
     Returns:
         (the record, True when it was another run's record, reused).
@@ -81,12 +82,15 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
             old = None
         except KeyError:
             old = None
+        if old is not None and run_id and old.run_id == run_id:
+            return old, False  # this run's: written by an attempt whose worker died after it
         if old is not None and _reusable(old, redo):
             return old, True
         rec = run_case(spec, case_id, stage)
         rec.point = dict(point)
         rec.params = dict(params)
         rec.code = identity.code_version()
+        rec.run_id = run_id
         store.put(rec, replace=old is not None)
         return rec, False
 

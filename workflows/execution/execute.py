@@ -15,9 +15,12 @@ again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three time
 (``distributed.scheduler.allowed-failures`` of the LocalCluster's scheduler; a ``--scheduler``
 keeps its own setting). A case whose every attempt killed its worker is recorded 'failed' with
 the reason "worker died: KilledWorker: …" and the study goes on; ``--retry-failed`` runs it
-again. A case's claim (``claims``) is an OS lock, released by the kernel when its worker dies,
-so the retry is not blocked by it. Packings of saved stages are loaded by a task, not scattered
-from here, so the scheduler can load them again when the worker holding one dies.
+again. A LocalCluster worker holds one case at a time (scheduler worker-saturation 1), so a
+death counts against the case it ran and no other; the record an attempt wrote before its worker
+died is this run's own (``Record.run_id``), not a case reused from another run. A case's claim
+(``claims``) is an OS lock, released by the kernel when its worker dies, so the retry is not
+blocked by it. Packings of saved stages are loaded by a task, not scattered from here, so the
+scheduler can load them again when the worker holding one dies.
 
 Ctrl-C: the LocalCluster's worker processes are started with SIGINT blocked
 (``_local_cluster``), so a terminal's Ctrl-C (SIGINT to the whole process group) reaches only
@@ -280,6 +283,7 @@ def _local_cluster(n: int, worker_retries: int = WORKER_RETRIES) -> Any:
     import threading
     from multiprocessing import resource_tracker
 
+    import dask
     from distributed import LocalCluster
 
     # multiprocessing starts its resource tracker once, from the first thread that spawns a
@@ -293,6 +297,9 @@ def _local_cluster(n: int, worker_retries: int = WORKER_RETRIES) -> Any:
         previous = {sig: signal.signal(sig, lambda signum, _frame: caught.append(signum))
                     for sig in held}
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    # saturation 1: a worker holds only the case it runs (dask's default 1.1 queues a second
+    # one on each single-thread worker), so a worker's death counts against that case alone
+    saturation = dask.config.set({"distributed.scheduler.worker-saturation": 1.0})
     try:
         cluster = LocalCluster(
             n_workers=n,
@@ -300,11 +307,14 @@ def _local_cluster(n: int, worker_retries: int = WORKER_RETRIES) -> Any:
             processes=True,
             host="127.0.0.1",
             dashboard_address="127.0.0.1:0",  # a free loopback port (the HTTP server runs)
-            silence_logs=logging.ERROR,
+            # the run reports what goes wrong itself (a case's reason, a dead worker, a failed
+            # write): dask's own log lines would repeat it, with its tracebacks
+            silence_logs=logging.CRITICAL,
             env=dict(WORKER_ENV),
             scheduler_kwargs={"allowed_failures": worker_retries},
         )
     finally:
+        saturation.__exit__(None, None, None)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending Ctrl-C: to `caught`
         for sig, handler in previous.items():
             signal.signal(sig, signal.SIG_DFL if handler is None else handler)
@@ -396,6 +406,7 @@ def run_study(
             f"study {study.name}: {summary.n_cases} cases, {n_reused} already in "
             f"{store.root}, {len(todo)} to run")
     redo = "all" if not resume else "failed" if retry_failed else "none"
+    run_id = uuid.uuid4().hex[:12]
     # reach the scheduler before the try below: an unreachable one writes no archive of
     # nothing but missing cases
     client = connect(scheduler) if todo and scheduler else None
@@ -429,10 +440,10 @@ def run_study(
     try:
         if todo:
             if workers == 0 and not scheduler:
-                _run_here(study, todo, store, finish, save_stage, summary, redo)
+                _run_here(study, todo, store, finish, save_stage, summary, redo, run_id)
             else:
                 _run_dask(study, todo, store, finish, save_stage, summary, workers, scheduler,
-                          progress, client, redo, worker_retries)
+                          progress, client, redo, worker_retries, run_id)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
     except WriteFailed as e:  # full disk: every further write fails too; archive what is done
@@ -473,12 +484,11 @@ LOW_SPACE = 1 << 20  # [bytes] free below which a failed netCDF write is taken f
 
 def _write_error(path: Path, e: BaseException) -> WriteFailed:
     """A failed archive write as a ``WriteFailed`` naming the file. netCDF reports a full disk
-    as "NetCDF: HDF error", without an errno: the free space of the file system tells."""
+    as "NetCDF: HDF error" or even "Permission denied" (HDF5 could not create the file): the
+    free space of the file system tells."""
     import errno
     import shutil
 
-    if isinstance(e, OSError) and e.errno:
-        return WriteFailed(e.errno, e.strerror or str(e), str(path))
     try:
         free = shutil.disk_usage(path.parent).free
     except OSError:
@@ -486,6 +496,8 @@ def _write_error(path: Path, e: BaseException) -> WriteFailed:
     if free is not None and free < LOW_SPACE:
         return WriteFailed(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({free} bytes free; "
                                          f"netCDF: {e})", str(path))
+    if isinstance(e, OSError) and e.errno:
+        return WriteFailed(e.errno, e.strerror or str(e), str(path))
     return WriteFailed(errno.EIO, f"{type(e).__name__}: {e}", str(path))
 
 
@@ -500,7 +512,7 @@ def _stage_record(store: Store, stage_id: str) -> Record | None:
 
 
 def _run_here(study: Study, todo: list[Case], store: Store, finish: Callable,
-              save_stage: Callable, summary: RunSummary, redo: str) -> None:
+              save_stage: Callable, summary: RunSummary, redo: str, run_id: str) -> None:
     """Every case in this process, stage by stage (``workers=0``)."""
     for stage_id, group in _by_stage(todo).items():
         stage = _stage_record(store, stage_id)
@@ -511,7 +523,7 @@ def _run_here(study: Study, todo: list[Case], store: Store, finish: Callable,
             summary.n_stages_reused += 1
         for c in group:
             rec, reused = run_case_claimed(str(store.root), c.spec, c.case_id, stage, c.point,
-                                           c.params, redo)
+                                           c.params, redo, run_id)
             finish(rec, c, reused)
 
 
@@ -526,7 +538,8 @@ def _by_stage(todo: list[Case]) -> dict[str, list[Case]]:
 def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               save_stage: Callable, summary: RunSummary, workers: int | None,
               scheduler: str | None, progress: Progress, client: Any = None,
-              redo: str = "none", worker_retries: int = WORKER_RETRIES) -> None:
+              redo: str = "none", worker_retries: int = WORKER_RETRIES,
+              run_id: str = "") -> None:
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
@@ -539,7 +552,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         where = scheduler or f"LocalCluster of {n_workers} workers (1 thread each)"
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
-        token = uuid.uuid4().hex[:8]
+        token = run_id
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():
             # a saved packing is loaded by this task too (under the stage's claim): a task's
@@ -552,7 +565,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                                     key=f"stage-record-{stage_id}-{token}", pure=False)
             for c in group:
                 f = client.submit(run_case_claimed, str(store.root), c.spec, c.case_id,
-                                  stage_f, dict(c.point), dict(c.params), redo,
+                                  stage_f, dict(c.point), dict(c.params), redo, run_id,
                                   key=f"case-{c.case_id}-{token}", pure=False)
                 futures[f] = ("case", c)
         for fut in as_completed(list(futures)):
@@ -581,7 +594,8 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                 rec = Record(what.case_id, "case", "failed", reason=why,
                              stage_id=what.stage_id, started=provenance.now(),
                              finished=provenance.now(), point=dict(what.point),
-                             params=dict(what.params), code=identity.code_version())
+                             params=dict(what.params), code=identity.code_version(),
+                             run_id=run_id)
                 # kept only where no run wrote a record (a record another run wrote wins)
                 store.put(rec, replace=False)
             fut.release()

@@ -31,6 +31,9 @@ class Record:
         point: the case's grid coordinates (filled in by the executor, for readers of the store).
         params: the case's dotted-path values (idem).
         code: ``study.identity.code_version()`` of the code that produced it.
+        run_id: the run (one ``run_study``) that computed it: a task that dask runs again after
+            its worker died finds the record its first attempt wrote as its own, not another
+            run's.
         arrays: the packing (stages only; ``engine.Packing.to_arrays``), not persisted in JSON.
     """
 
@@ -48,6 +51,7 @@ class Record:
     point: dict[str, Any] = field(default_factory=dict)
     params: dict[str, Any] = field(default_factory=dict)
     code: str = ""
+    run_id: str = ""
     arrays: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:

@@ -65,7 +65,8 @@ def test_damaged_records_are_recomputed_never_archived(tmp_path):
     truncated, changed = files[0], files[1]
     truncated.write_bytes(truncated.read_bytes()[:100])
     text = json.loads(changed.read_text())
-    text["values"]["theta_s"] += 1.0  # a plausible value, well-formed JSON: a silent error
+    assert 0 <= text["values"]["p_d"] < 0.9
+    text["values"]["p_d"] += 0.1  # a plausible value, well-formed JSON: a silent error
     changed.write_text(json.dumps(text))
     intact = {k: v for k, v in record_files(store).items()
               if k not in (truncated.name, changed.name)}

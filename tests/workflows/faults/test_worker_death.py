@@ -62,7 +62,8 @@ def test_a_killed_worker_is_retried_then_its_case_recorded_failed(tmp_path):
         killer.stop.set()
         killer.join(timeout=10)
     assert len(killer.killed[retried]) == 1 and len(killer.killed[doomed]) == 2, killer.killed
-    assert (summary.n_cases, summary.n_run, summary.n_ok, summary.n_failed) == (4, 4, 3, 1)
+    assert (summary.n_cases, summary.n_run, summary.n_ok, summary.n_failed) == (4, 4, 3, 1), (
+        summary.failures, ids)
     store = Store(tmp_path / "store")
     rec = store.get(retried)
     assert rec.status == "ok"
