@@ -58,12 +58,28 @@ def test_local_cluster_workers_run_one_numba_thread(monkeypatch):
         env = client.run(lambda: (os.environ.get("NUMBA_NUM_THREADS"),
                                   os.environ.get("OMP_NUM_THREADS")))
         assert len(env) == 2 and set(env.values()) == {("1", "1")}
+        # SIGINT is blocked in every thread of every worker: a terminal's Ctrl-C, sent to the
+        # whole process group, reaches only the run (``execute._local_cluster``)
+        blocked = client.run(_sigint_blocked_in_every_thread)
+        assert len(blocked) == 2 and all(blocked.values()), blocked
         info = client.scheduler_info()["workers"]
         assert all(w["nthreads"] == 1 for w in info.values())
         assert all(a.startswith("tcp://127.0.0.1:") for a in info)
     finally:
         client.close()
         cluster.close()
+
+
+def _sigint_blocked_in_every_thread() -> bool:
+    masks = []
+    for status in Path("/proc/self/task").glob("*/status"):
+        try:
+            text = status.read_text()
+        except FileNotFoundError:  # a thread that ended meanwhile
+            continue
+        line = next(ln for ln in text.splitlines() if ln.startswith("SigBlk:"))
+        masks.append(int(line.split()[1], 16))
+    return bool(masks) and all(m & (1 << (signal.SIGINT - 1)) for m in masks)
 
 
 def _start(cmd: list[str], log: Path) -> subprocess.Popen:

@@ -1,6 +1,7 @@
 """Ctrl-C as a terminal sends it, SIGINT to the whole process group of a ``repose run`` on a
-LocalCluster: no traceback (the workers never see it), the partial archive written and said,
-a prompt non-zero exit, no process of the group left."""
+LocalCluster (and SIGTERM to the run, as ``kill PID`` sends it): no traceback (the workers
+never see SIGINT), the partial archive written and said, a prompt non-zero exit, no process of
+the group left."""
 
 from __future__ import annotations
 
@@ -31,8 +32,9 @@ def _group_gone(pgid: int, within: float) -> bool:
     return False
 
 
-@pytest.mark.parametrize("moment", ["cluster-start", "mid-case"])
-def test_ctrl_c_to_the_process_group(tmp_path, moment):
+@pytest.mark.parametrize(("sig", "moment"), [("SIGINT", "cluster-start"), ("SIGINT", "mid-case"),
+                                             ("SIGTERM", "mid-case")])
+def test_ctrl_c_or_sigterm_stops_the_run_cleanly(tmp_path, sig, moment):
     out, store, log = tmp_path / "f.nc", tmp_path / "store", tmp_path / "err.log"
     cmd = [sys.executable, "-m", "workflows.cli", "run", str(FAULTS), "-o", str(out),
            "--workers", "2"]
@@ -53,7 +55,10 @@ def test_ctrl_c_to_the_process_group(tmp_path, moment):
             time.sleep(0.02)
         assert proc.poll() is None, "the run ended before the signal: " + log.read_text()
         t_sig = time.monotonic()
-        os.killpg(proc.pid, signal.SIGINT)  # the run, its workers, all of the group
+        if sig == "SIGINT":
+            os.killpg(proc.pid, signal.SIGINT)  # the run, its workers, all of the group
+        else:
+            os.kill(proc.pid, signal.SIGTERM)  # the run only
         proc.communicate(timeout=120)
         took = time.monotonic() - t_sig
     finally:
@@ -64,7 +69,7 @@ def test_ctrl_c_to_the_process_group(tmp_path, moment):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert "distributed.nanny" not in err, err
-    m = re.search(r"stopped \(SIGINT\): archive of (\d+) of 12 cases written to (\S+?)[ ;]", err)
+    m = re.search(fr"stopped \({sig}\): archive of (\d+) of 12 cases written to (\S+?)[ ;]", err)
     assert m and m[2] == str(out), err
     assert f"finished cases are in the store {store}" in err
     ds = open_archive(out)  # a complete repose archive, readable
@@ -73,4 +78,4 @@ def test_ctrl_c_to_the_process_group(tmp_path, moment):
     if moment == "mid-case":
         assert 1 <= n_records < 12
     assert _group_gone(proc.pid, 30), "processes of the run are left after it exited"
-    print(f"{moment}: exit {took:.1f} s after SIGINT, {n_records} of 12 cases archived")
+    print(f"{sig} at {moment}: exit {took:.1f} s after SIGINT, {n_records} of 12 cases archived")

@@ -68,6 +68,23 @@ def _check_archive(out: Path, records: dict) -> None:
     assert archived <= {name[:-5] for name in records}  # only cases the store holds
 
 
+def _finish(out: Path, store: Path, seen: dict, ref_out: Path,
+            r: subprocess.CompletedProcess | None = None) -> None:
+    """A run that was not killed completes the study: it reports what the runs before it
+    finished as reused (not run again), those records are unchanged, the archive is the
+    uninterrupted run's."""
+    if r is None:
+        r = subprocess.run(_cmd(out), cwd=REPO, env=cli_env(), capture_output=True, text=True,
+                           timeout=600)
+    assert r.returncode == 0, r.stderr
+    n_kept = len(seen)
+    assert re.search(fr"12 cases: {n_kept} reused, {12 - n_kept} run now", r.stdout), r.stdout
+    final = record_files(store)
+    assert len(final) == 12 and all(final[k] == v for k, v in seen.items())
+    xr.testing.assert_identical(timing_free(xr.open_dataset(out)),
+                                timing_free(xr.open_dataset(ref_out)))
+
+
 def test_twenty_kills_lose_nothing(tmp_path):
     # the uninterrupted reference, which also times the run's phases
     ref_out = tmp_path / "ref" / "faults.nc"
@@ -77,32 +94,44 @@ def test_twenty_kills_lose_nothing(tmp_path):
     assert r.returncode == 0, r.stderr
     startup, cases, tail = _phases(ref_out.parent / "store", t0, time.time())
     per_case = cases / 12
-
-    out, store = tmp_path / "run" / "faults.nc", tmp_path / "run" / "store"
-    rng = random.Random(SEED)
-    seen: dict[str, tuple[int, int, bytes]] = {}
     case_ids = {p.stem for p in (ref_out.parent / "store" / "cases").glob("*.json")}
-    landed = {"case": 0, "packing": 0, "other": 0, "after exit": 0}
+
+    # Kill, check, restart. A restart that finishes before its moment completes the study: it
+    # is checked as the final run of that store, and the next kills go to a new store (the
+    # kills land in runs with cases to do, not in runs that only rewrite the archive).
+    rng = random.Random(SEED)
+    landed = {"case": 0, "packing": 0, "other": 0}
+    generation, kills, completed = 0, 0, 0
+    seen: dict[str, tuple[int, int, bytes]] = {}
     t_loop = time.monotonic()
-    for _k in range(KILLS):
+    while kills < KILLS:
+        out = tmp_path / f"run{generation}" / "faults.nc"
+        store = out.parent / "store"
         left = 12 - len(seen)
         # a moment anywhere in this run's expected duration: start-up, the cases left, archive
         moment = rng.uniform(0.0, startup + left * per_case + tail)
-        proc = subprocess.Popen(_cmd(out), cwd=REPO, env=cli_env(), stdout=subprocess.DEVNULL,
+        proc = subprocess.Popen(_cmd(out), cwd=REPO, env=cli_env(), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
-            time.sleep(moment)
-            if proc.poll() is None:
+            deadline = time.monotonic() + moment
+            while proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.005)
+            killed = proc.poll() is None
+            if killed:
                 landed[_where(store, proc.pid, case_ids)] += 1
                 os.kill(proc.pid, signal.SIGKILL)
-            else:
-                landed["after exit"] += 1
-            _, err = proc.communicate(timeout=120)
+            stdout, err = proc.communicate(timeout=120)
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-        assert proc.returncode in (0, -signal.SIGKILL), err
+        if not killed:  # it finished first: the final run of this store
+            _finish(out, store, seen, ref_out,
+                    subprocess.CompletedProcess(proc.args, proc.returncode, stdout, err))
+            generation, completed, seen = generation + 1, completed + 1, {}
+            continue
+        kills += 1
+        assert proc.returncode == -signal.SIGKILL, err
         now = record_files(store) if (store / "cases").exists() else {}
         # every record seen before is still there, the same file (not recomputed)
         assert all(now.get(k) == v for k, v in seen.items())
@@ -111,18 +140,8 @@ def test_twenty_kills_lose_nothing(tmp_path):
         _check_archive(out, now)
         seen = now
     loop_time = time.monotonic() - t_loop
-
-    r = subprocess.run(_cmd(out), cwd=REPO, env=cli_env(), capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0, r.stderr
-    n_kept = len(seen)
-    # the final run reports what the runs before it finished as reused, not run again
-    assert re.search(fr"12 cases: {n_kept} reused, {12 - n_kept} run now", r.stdout), r.stdout
-    final = record_files(store)
-    assert len(final) == 12 and all(final[k] == v for k, v in seen.items())
-    xr.testing.assert_identical(timing_free(xr.open_dataset(out)),
-                                timing_free(xr.open_dataset(ref_out)))
-    print(f"kills: {KILLS} ({landed}); records before the final run: {n_kept}; "
+    _finish(out, store, seen, ref_out)
+    print(f"kills: {kills} ({landed}); stores completed by a run not killed: {completed + 1}; "
           f"reference run phases {startup:.1f} / {cases:.1f} / {tail:.1f} s; "
           f"kill loop {loop_time:.0f} s")
     assert landed["case"] >= 1  # the moments are spread enough to land in cases at all

@@ -129,9 +129,7 @@ def small_disk(tmp_path):
 def test_a_full_disk_stops_the_run_in_one_line_and_the_store_stays_intact(small_disk,
                                                                           workers):
     out, store = small_disk / "tiny.nc", small_disk / "store"
-    r = repose_cli("run", str(TINY), "-o", str(out), "--set", "grid.seed=[0]",
-                   "--workers", workers)
-    assert r.returncode == 0, r.stderr
+    execute.run_study(load_study(TINY, ["grid.seed=[0]"]), out, workers=0, stream=None)
     before = record_files(store)
     archive_before = out.read_bytes()
     assert len(before) == 2
@@ -161,9 +159,8 @@ def test_a_full_disk_stops_the_run_in_one_line_and_the_store_stays_intact(small_
     assert not [p for p in small_disk.glob(".*.tmp")]
     assert out.read_bytes() == archive_before  # the earlier archive is untouched
 
-    filler.unlink()  # space again: the same command resumes
-    r = repose_cli("run", str(TINY), "-o", str(out), "--set", "grid.seed=[0,1]",
-                   "--workers", workers)
-    assert r.returncode == 0, r.stderr
-    assert "4 cases: 2 reused, 2 run now (2 ok" in r.stdout
+    filler.unlink()  # space again: the same study resumes
+    again = execute.run_study(load_study(TINY, ["grid.seed=[0,1]"]), out, workers=0,
+                              stream=None)
+    assert (again.n_reused, again.n_run, again.n_ok) == (2, 2, 2)
     assert all(record_files(store)[k] == v for k, v in before.items())
