@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import dask
 import numpy as np
 
 from .records import Record
@@ -61,9 +62,11 @@ def save_packing(path: str | Path, stage: Record) -> Path:
     encoding = {k: {"_FillValue": None} for k in ds.data_vars}
     # the file is made in memory and written by the store's atomic writer (temporary file,
     # fsync, rename): a full disk is then an OSError naming the file (``WriteFailed``), where
-    # netCDF says only "HDF error", and no half-written file is left behind; in memory xarray
-    # also takes no lock (in a dask worker it would take a cluster-wide one on a file name)
-    data = bytes(ds.to_netcdf(engine="netcdf4", encoding=encoding))
+    # netCDF says only "HDF error", and no half-written file is left behind. The synchronous
+    # scheduler: asked which dask scheduler runs, xarray would otherwise make a dask worker
+    # open a client to the cluster (which, left open, prints a traceback when the worker stops)
+    with dask.config.set(scheduler="synchronous"):
+        data = bytes(ds.to_netcdf(engine="netcdf4", encoding=encoding))
     write_atomic(Path(path), data, replace=True)
     return Path(path)
 
