@@ -66,8 +66,10 @@ class RunStopped(RuntimeError):
         if self.archive is not None:
             arch = (f"archive of {self.n_stored} of {self.n_cases} cases written to "
                     f"{self.archive}")
-        else:
+        elif self.archive_error:
             arch = f"no archive written ({self.archive_error})"
+        else:  # the archive was the write that failed
+            arch = "no archive written (an earlier one, if any, is left as it was)"
         return (f"stopped: {self.cause.describe()}; the store {self.store} is intact and keeps "
                 f"the {self.n_stored} of {self.n_cases} cases finished before; {arch}; free "
                 "space and run the same command again to resume")

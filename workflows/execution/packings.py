@@ -16,7 +16,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import dask
 import numpy as np
 
 from .records import Record
@@ -65,6 +64,8 @@ def save_packing(path: str | Path, stage: Record) -> Path:
     # netCDF says only "HDF error", and no half-written file is left behind. The synchronous
     # scheduler: asked which dask scheduler runs, xarray would otherwise make a dask worker
     # open a client to the cluster (which, left open, prints a traceback when the worker stops)
+    import dask  # here: the CLI imports this module, and dask takes a second to import
+
     with dask.config.set(scheduler="synchronous"):
         data = bytes(ds.to_netcdf(engine="netcdf4", encoding=encoding))
     write_atomic(Path(path), data, replace=True)

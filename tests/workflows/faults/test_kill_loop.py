@@ -26,6 +26,7 @@ pytestmark = pytest.mark.faults
 
 KILLS = 20
 SEED = 14  # the RNG of the kill moments (issue 14)
+STRATA = 4  # the moments are spread over quarters of each run's duration
 
 
 def _cmd(out: Path) -> list[str]:
@@ -108,8 +109,11 @@ def test_twenty_kills_lose_nothing(tmp_path):
         out = tmp_path / f"run{generation}" / "faults.nc"
         store = out.parent / "store"
         left = 12 - len(seen)
-        # a moment anywhere in this run's expected duration: start-up, the cases left, archive
-        moment = rng.uniform(0.0, startup + left * per_case + tail)
+        # a moment in this run's expected duration (start-up, the cases left, archive),
+        # stratified: kill k lands in quarter k mod 4 of it, at a random point there, so the
+        # 20 moments cover the whole duration whatever the draws
+        quarter = (kills % STRATA + rng.random()) / STRATA
+        moment = quarter * (startup + left * per_case + tail)
         proc = subprocess.Popen(_cmd(out), cwd=REPO, env=cli_env(), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -144,4 +148,6 @@ def test_twenty_kills_lose_nothing(tmp_path):
     print(f"kills: {kills} ({landed}); stores completed by a run not killed: {completed + 1}; "
           f"reference run phases {startup:.1f} / {cases:.1f} / {tail:.1f} s; "
           f"kill loop {loop_time:.0f} s")
-    assert landed["case"] >= 1  # the moments are spread enough to land in cases at all
+    # the moments reach the computing part of the runs (a case or its packing), not only
+    # start-up and archive
+    assert landed["case"] + landed["packing"] >= 1
