@@ -29,6 +29,7 @@ from .tilting import (
     TiltResult,
     TiltSettings,
     TiltStates,
+    check_quasi_static,
     tilt,
     tilt_run,
 )
@@ -69,6 +70,7 @@ __all__ = [
     "bent_trimer",
     "build_state",
     "check_dt",
+    "check_quasi_static",
     "collapse",
     "critical_dt",
     "flank_slope",

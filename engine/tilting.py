@@ -114,6 +114,27 @@ class TiltSettings:
 
 
 
+AQS_FRICTION = ("'steps' or 'ramp' with plate_friction = 'coulomb': a Coulomb plate force "
+                "holds a loaded grain at rest up to mu_p m g, a static friction that the "
+                "minimised energy (elastic + gravitational) does not have")
+
+
+def check_quasi_static(settings: TiltSettings, contact: ContactParams) -> None:
+    """Refuse an 'aqs' tilt of a model whose statics the minimiser does not represent.
+
+    Viscous plate drag and the contact damping vanish at rest, so the minima of the elastic and
+    gravitational energy are the model's static equilibria; a Coulomb plate force does not
+    vanish for a grain pushed at rest (it resists up to mu_p m g), so with it the minimiser
+    would miss every pile the plates hold (readings at 705 elements gave exactly the viscous
+    angles).
+
+    Raises:
+        ParameterError: naming TiltSettings.mode.
+    """
+    if settings.mode == "aqs" and contact.plate_friction == "coulomb":
+        raise ParameterError("TiltSettings", "mode", settings.mode, AQS_FRICTION)
+
+
 @dataclass(frozen=True, eq=False)
 class TiltResult:
     """What the tilt protocol found (archived per case).
@@ -347,6 +368,7 @@ def tilt_run(
     contact = contact or ContactParams()
     run = run or RunParams()
     settings = settings or TiltSettings()
+    check_quasi_static(settings, contact)
     state = packing.state.copy()
     state.gravity_angle = 0.0
     sim = Simulation(state, contact, run)

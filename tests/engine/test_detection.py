@@ -202,3 +202,16 @@ def test_a_pile_with_no_watched_surface_says_so():
         wall_margin=2.0, record_all=False)))
     assert math.isnan(res.theta_s) and res.reason == "no_surface_grains"
     assert res.n_surface_grains == 0
+
+
+def test_aqs_refuses_coulomb_plates():
+    """A Coulomb plate force holds grains at rest (static friction); the minimised energy has no
+    such term, so an 'aqs' tilt with it would read the viscous angles: refused, naming the mode."""
+    from engine import ContactParams
+
+    pk = prepare(Box(width=8.0, height=6.0), MONOMER,
+                 settings=PrepareSettings(method="lattice", n_elements=20), seed=0)
+    with pytest.raises(ParameterError) as err:
+        tilt(pk, ContactParams(plate_friction="coulomb"), settings=TiltSettings(mode="aqs"))
+    assert (err.value.owner, err.value.name) == ("TiltSettings", "mode")
+    assert "'steps' or 'ramp'" in str(err.value)

@@ -236,6 +236,11 @@ def check_spec(o: CaseSpec) -> None:
         ) from e
     except ValueError as e:  # dynamics against the contact law (params.check_dynamics)
         raise KeyRefused("model.dynamics", f"'inertial' here: {e}") from e
+    if isinstance(o.settings, engine.TiltSettings):
+        try:
+            engine.check_quasi_static(o.settings, o.contact)
+        except engine.ParameterError as e:
+            raise KeyRefused("protocol.mode", e.allowed_text) from e
     r = o.contact.radius
     inner = o.box.right_x
     if 4.0 * r > inner:  # not even one element fits between the lined walls: the radius

@@ -322,3 +322,12 @@ def test_lattice_needs_the_lattice_spacing():
         "grains' elements sit on neighbouring lattice sites); other spacings: 'drop'")
     drop = loads_study(text.replace('"lattice"', '"drop"'), file="s.toml")
     assert drop.cases[0].spec.spacing == 0.4
+
+
+def test_aqs_with_coulomb_plates_is_refused_before_any_work():
+    text = BASE.replace('mode = "ramp"\nrate = 0.2', 'mode = "aqs"') + (
+        '[model]\nplate_friction = "coulomb"\n')
+    assert one(text).startswith(
+        """s.toml: protocol.mode = "aqs" — allowed: 'steps' or 'ramp' with plate_friction""")
+    steps = loads_study(text.replace('mode = "aqs"', 'mode = "steps"'), file="s.toml")
+    assert steps.cases[0].spec.contact.plate_friction == "coulomb"
