@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
+import xarray as xr
 
 from bench import study as bs
 from bench.common import jsonable
@@ -61,7 +62,9 @@ def test_table1_split_from_the_archive_alone(quick):
     res, _work = quick
     t = res["table1"]
     s = t["split"]
-    assert s["cases"] == 60 and s["stages"] == 60
+    with xr.open_dataset(TABLE1) as ds:  # every case its own packing (3 shapes x 2 preps x seeds)
+        n = int(ds["status"].size)
+    assert s["cases"] == n and s["stages"] == n
     assert "overhead_unsplit" in s  # no store given: no per-task times
     _adds_up(s)
     assert s["wall_s"] > 0 and t["ideal_wall_s"] <= s["wall_s"]

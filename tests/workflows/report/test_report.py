@@ -160,8 +160,11 @@ def test_headless_chromium_renders_the_page_with_the_tables(tmp_path, page, part
         assert len(want) == 6
         missing = [w for w in want if w not in parser.cells]
         assert not missing, (var, missing)
-    assert any("(n=9)" in c for c in parser.cells)  # the cell that lost its case says so
-    assert "partial archive: 1 of 60 cases missing" in dom
+    with xr.open_dataset(TABLE1) as full:
+        n_seeds, n_cases = full.sizes["seed"], int(full["status"].size)
+    # the cell that lost its case says so
+    assert any(f"(n={n_seeds - 1})" in c for c in parser.cells)
+    assert f"partial archive: 1 of {n_cases} cases missing" in dom
     assert HOSTILE in "".join(parser.cells)  # shown as text, not run as markup
     assert not any(tag == "script" for tag, _a in parser.tags)
 
