@@ -27,6 +27,13 @@ preparation = "lattice"
 mode = "ramp"
 rate = 0.2
 """
+# a small collapse (the export and animation tests): windows at t = 4 and 10, 2 long, sampled
+# every 0.5
+COLLAPSE = BASE.replace('"tilt"', '"collapse"').replace(
+    "width = 10.0", "width = 24.0\ninner_width = 6.0").replace(
+    'mode = "ramp"\nrate = 0.2',
+    "duration = 40.0\nsample_every = 2.0\nwindows = [4.0, 10.0]\nwindow_length = 2.0\n"
+    "window_every = 0.5") + "\n[grid]\naspect = [2]\n"
 
 
 def write_study(tmp_path: Path, text: str, name: str = "study.toml") -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from study_helpers import BASE, TINY, write_study
+from study_helpers import COLLAPSE, TINY, write_study
 
 import engine
 from workflows.archive.query import QueryError
@@ -16,11 +16,6 @@ from workflows.study.loader import load_study
 
 ase_io = pytest.importorskip("ase.io")
 
-COLLAPSE = BASE.replace('"tilt"', '"collapse"').replace(
-    "width = 10.0", "width = 24.0\ninner_width = 6.0").replace(
-    'mode = "ramp"\nrate = 0.2',
-    "duration = 40.0\nsample_every = 2.0\nwindows = [4.0, 10.0]\nwindow_length = 2.0\n"
-    "window_every = 0.5") + "\n[grid]\naspect = [2]\n"
 
 
 @pytest.fixture(scope="module")

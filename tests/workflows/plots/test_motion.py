@@ -11,7 +11,7 @@ import matplotlib
 import numpy as np
 import pytest
 from PIL import Image
-from study_helpers import BASE, TINY, write_study
+from study_helpers import COLLAPSE, TINY, write_study
 
 import engine
 from workflows.archive.dataset import open_archive
@@ -28,12 +28,6 @@ matplotlib.use("Agg")
 # one case of the tiny tilt study that fails (ramp, found = 1 at 54°)
 TILT = TINY.read_text(encoding="utf-8").replace("aspect = [1, 2]\nseed = 2",
                                                  "aspect = [2]\nseed = [1]")
-# the export tests' small collapse: windows at t = 4 and 10, 2 long, sampled every 0.5
-COLLAPSE = BASE.replace('"tilt"', '"collapse"').replace(
-    "width = 10.0", "width = 24.0\ninner_width = 6.0").replace(
-    'mode = "ramp"\nrate = 0.2',
-    "duration = 40.0\nsample_every = 2.0\nwindows = [4.0, 10.0]\nwindow_length = 2.0\n"
-    "window_every = 0.5") + "\n[grid]\naspect = [2]\n"
 
 
 @pytest.fixture(scope="module")
