@@ -11,7 +11,7 @@ import matplotlib
 import numpy as np
 import pytest
 from PIL import Image
-from study_helpers import BASE, TINY, write_study
+from study_helpers import COLLAPSE, TINY, write_study
 
 import engine
 from workflows.archive.dataset import open_archive
@@ -28,12 +28,6 @@ matplotlib.use("Agg")
 # one case of the tiny tilt study that fails (ramp, found = 1 at 54°)
 TILT = TINY.read_text(encoding="utf-8").replace("aspect = [1, 2]\nseed = 2",
                                                  "aspect = [2]\nseed = [1]")
-# the export tests' small collapse: windows at t = 4 and 10, 2 long, sampled every 0.5
-COLLAPSE = BASE.replace('"tilt"', '"collapse"').replace(
-    "width = 10.0", "width = 24.0\ninner_width = 6.0").replace(
-    'mode = "ramp"\nrate = 0.2',
-    "duration = 40.0\nsample_every = 2.0\nwindows = [4.0, 10.0]\nwindow_length = 2.0\n"
-    "window_every = 0.5") + "\n[grid]\naspect = [2]\n"
 
 
 @pytest.fixture(scope="module")
@@ -228,3 +222,19 @@ def test_history_of_several_cases_is_refused_with_the_axis_named(two_archive):
     with pytest.raises(QueryError, match=r"selects 2 values of 'seed'.*values: 0, 1"):
         history.one_case(open_archive(two_archive), {})
     assert float(history.one_case(open_archive(two_archive), {"seed": "0"})["seed"]) == 0
+
+
+def test_history_draws_the_moved_surface_length_against_its_threshold(tilt_archive):
+    """The surface detector's panel: the moved surface length of every row [r_g] and the
+    length it needed, min(L*, the watched length), as a dotted line (drawn only when some row
+    moved surface grains)."""
+    case = history.one_case(open_archive(tilt_archive), {})
+    case = case.assign(history_surface_length=case["history_surface_length"] + 3.0)  # nonzero
+    fig = history.history_figure(case)
+    (ax,) = [a for a in fig.axes if "surface length" in a.get_ylabel()]
+    rows = int(np.isfinite(case["history_theta"].values).sum())
+    (curve,) = [ln for ln in ax.lines if ln.get_label() not in ("theta_s", "L*")]
+    np.testing.assert_array_equal(curve.get_ydata(), case["history_surface_length"][:rows])
+    (need,) = [ln for ln in ax.lines if ln.get_label() == "L*"]
+    expect = min(10.0, float(case["surface_length_total"]))
+    assert list(need.get_ydata()) == [expect, expect]
