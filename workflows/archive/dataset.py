@@ -235,6 +235,16 @@ def build_dataset(
     return ds
 
 
+def base_parameter(ds: Any, key: str, default: Any = None) -> Any:
+    """A study value that is not a grid axis (e.g. 'model.radius'), from the archive's
+    ``base_parameters`` attribute (``build_dataset``); ``default`` when absent or unreadable."""
+    try:
+        base = json.loads(str(ds.attrs.get("base_parameters", "{}")))
+    except ValueError:
+        return default
+    return base.get(key, default) if isinstance(base, dict) else default
+
+
 def result_variables(ds: Any) -> list[str]:
     """Names of the variables (data and coordinates) that are results: all but the wall-clock
     timings (``WALL_CLOCK``). Two runs of one study agree on these exactly."""

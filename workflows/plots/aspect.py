@@ -10,23 +10,15 @@ same axis, one per value of their remaining axis.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..archive.dataset import base_parameter
 from .figures import PlotError, _label, _pyplot, _seed_stats, _symbol, display_factor
 
 R_G = 0.4  # SPEC §1, when the archive names none
-
-
-def _base(ds: Any, key: str, default: float) -> float:
-    """A study value that is not an axis: from the archive's ``base_parameters``."""
-    try:
-        return float(json.loads(str(ds.attrs.get("base_parameters", "{}"))).get(key, default))
-    except (ValueError, TypeError):
-        return default
 
 
 def aspect_ratio(ds: Any) -> Any:
@@ -36,8 +28,9 @@ def aspect_ratio(ds: Any) -> Any:
                         "allowed: an archive whose grid varies scene.aspect")
     if "radius" in ds.dims:
         raise PlotError("--x aspect_ratio with a radius axis: select one (--where radius=…)")
-    radius = _base(ds, "model.radius", R_G)
-    spacing = ds["spacing"] if "spacing" in ds.dims else _base(ds, "scene.spacing", 2 * radius)
+    radius = float(base_parameter(ds, "model.radius", R_G))
+    spacing = ds["spacing"] if "spacing" in ds.dims else float(
+        base_parameter(ds, "scene.spacing", None) or 2 * radius)
     return 1.0 + (ds["aspect"] - 1) * spacing / (2.0 * radius)
 
 
@@ -52,8 +45,7 @@ def _lines(ds: Any, var: str, seed_dim: str, label: str) -> list[tuple[str, Any,
     mean, std, _n = _seed_stats(ds, var, keep, seed_dim)
     out = []
     if "spacing" in mean.dims:  # a line per n along its spacings
-        prep = "" if "preparation" in ds.dims else (
-            json.loads(str(ds.attrs.get("base_parameters", "{}"))).get("scene.preparation", ""))
+        prep = "" if "preparation" in ds.dims else base_parameter(ds, "scene.preparation", "")
         for n in np.asarray(mean["aspect"].values).tolist():
             sel = {"aspect": n}
             name = f"{label}n = {n}" + (f", preparation = {prep}" if prep else "")

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..archive.dataset import base_parameter
 from ..archive.query import QueryError, missing_note, select
 from .figures import FORMATS, PlotError, _label, case_text
 
@@ -65,16 +66,13 @@ def _values(case: Any, name: str, rows: np.ndarray) -> np.ndarray:
 def _surface_need(case: Any) -> float:
     """The surface length the surface detector needed [r_g]: min(L*, the watched length), L*
     from the case's coordinate or the archive's base parameters (nan when unknown)."""
-    import json
-
-    key = "protocol.detector.surface_length"
     if "surface_length" in case.coords:
         length = float(case["surface_length"].values)
     else:
-        try:
-            length = float(json.loads(str(case.attrs.get("base_parameters", "{}")))[key])
-        except (KeyError, ValueError, TypeError):
+        base = base_parameter(case, "protocol.detector.surface_length")
+        if base is None:
             return math.nan
+        length = float(base)
     total = float(case["surface_length_total"].values) if (
         "surface_length_total" in case.data_vars) else math.inf
     return min(length, total)
