@@ -141,7 +141,7 @@ def detrended(v: NDArray[np.float64], n_window: int) -> NDArray[np.float64]:
 
 
 def spectral_peak(t: NDArray[np.float64], v: NDArray[np.float64]) -> float:
-    """Frequency of the largest non-zero peak of |FFT(v - mean v)| [1/time]."""
+    """Frequency of the largest non-zero peak of ``|FFT(v - mean v)|`` [1/time]."""
     if t.shape[0] < 4:
         return math.nan
     dt = float(t[1] - t[0])

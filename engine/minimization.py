@@ -10,9 +10,9 @@ al., Comput. Phys. Commun. 182, 2307, 2011). Defaults are the FIRE 2.0 paper's (
 f_inc 1.1, f_dec 0.5, alpha_start 0.25, f_alpha 0.99, N_P-max 2000) except the step, which is
 set by this model's stiffest vibration.
 
-Convergence: every grain's net force |F| <= tolerance x its weight M g, and every rigid grain's
-torque |tau| <= tolerance x M g r_g. Why 1e-4 (the default): a residual force dF leaves a
-position error dF / k along a mode of stiffness k. The stiffest modes are contacts,
+Convergence: every grain's net force ``|F| <= tolerance x M g`` (its weight), and every rigid
+grain's torque ``|tau| <= tolerance x M g r_g``. Why 1e-4 (the default): a residual force dF
+leaves a position error dF / k along a mode of stiffness k. The stiffest modes are contacts,
 k = k_g m, so the error is <= tolerance x g/k_g = 1.25e-8 [length] at the defaults; the softest
 modes of a stable pile are held by gravity alone (a grain in a floor pocket: k ~ M g / r_g), so
 the error is <= tolerance x r_g = 4e-5 [length] — 2,500 times below the avalanche detector's
@@ -47,7 +47,7 @@ class MinimizeSettings:
     """FIRE energy minimiser (module docstring).
 
     Attributes:
-        tolerance: convergence: max grain |F| / (M g) and max rigid-grain |tau| / (M g r_g)
+        tolerance: convergence: max grain ``|F| / (M g)`` and max rigid-grain ``|tau| / (M g r_g)``
             both at most this [1] (module docstring: why 1e-4).
         max_iterations: cap of one minimisation [1]; beyond it the result says not converged.
         dt_max: largest FIRE step, as a fraction of the undamped stability limit of
@@ -132,8 +132,8 @@ class MinimizeResult:
         iterations: FIRE iterations (position updates) [1].
         force_evaluations: force passes, including the one at each kernel entry and after each
             velocity reset [1].
-        residual_force: max grain |F| / (M g) at the end [1].
-        residual_torque: max rigid-grain |tau| / (M g r_g) at the end [1].
+        residual_force: max grain ``|F| / (M g)`` at the end [1].
+        residual_torque: max rigid-grain ``|tau| / (M g r_g)`` at the end [1].
         rebuilds: neighbour-list rebuilds [1].
         max_overlap: largest overlap at the end [length].
     """

@@ -158,7 +158,7 @@ class ContactParams:
     """The force law of SPEC §1.
 
     Attributes:
-        k_g: spring constant; elastic force k_g m (|r_ij| - 2 r_g) n [1/time^2].
+        k_g: spring constant; elastic force ``k_g m (|r_ij| - 2 r_g) n`` [1/time^2].
         gamma: normal dissipation; force -gamma m_d (v_ij . n) n [1/time].
         gamma_s: shear friction; force -gamma_s m_d (v_ij . t) t [1/time].
         eta: viscous plate drag -eta m v [1/time] (plate_friction = 'viscous').
@@ -168,8 +168,8 @@ class ContactParams:
         damping_mass: 'element' (m_d = m, the paper as printed) or 'reduced'
             (m_d = m_i m_j / (m_i + m_j), the Gallas-type codes; immobile elements count as
             infinitely heavy).
-        plate_friction: 'viscous' (-eta m v, default) or 'coulomb' (-mu_p m g v/|v|,
-            regularised as -mu_p m g v / max(|v|, v_reg) below v_reg).
+        plate_friction: 'viscous' (-eta m v, default) or 'coulomb' (``-mu_p m g v/|v|``,
+            regularised as ``-mu_p m g v / max(|v|, v_reg)`` below v_reg).
         mu_p: Coulomb plate friction coefficient (used only when plate_friction = 'coulomb').
         v_reg: regularisation speed of the Coulomb plate friction [length/time].
     """

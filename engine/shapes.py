@@ -49,7 +49,7 @@ class Shape:
         return self.n_elements * element_mass
 
     def inertia(self, element_mass: float, radius: float) -> float:
-        """Moment of inertia about the centre of mass, solid-disk elements: sum m(|d|^2 + r^2/2).
+        """Moment of inertia about the centre of mass, solid disks: ``sum m(|d|^2 + r^2/2)``.
 
         A single element does not rotate (SPEC §1); its value is returned for completeness.
         """

@@ -5,10 +5,11 @@ Contract: ``convergence(ds, var, axis, chain, seed_dim)`` takes the levels of ``
 ``chain`` (coarse to fine, e.g. steps of 1°, 0.5°, 0.25°, 0.125° of one tilt axis) and, within
 every combination of the other grid axes, compares the *same seeds* (the same prepared piles) at
 consecutive levels: the mean and spread over seeds per level, and per consecutive pair the median
-and largest |paired difference|. The stated rule: ``var`` has converged along the chain in a cell
-when the largest |difference| of the last pair is at most ``tol`` (for quasi-static steps the
-natural tolerance is the coarser step: both runs then lie in [Θ*, Θ* + Δ] of a path-independent
-threshold Θ*). Cases with NaN (failed, or no event before the tilt limit) are left out of a pair.
+and largest ``|paired difference|``. The stated rule: ``var`` has converged along the chain in a
+cell when the largest ``|difference|`` of the last pair is at most ``tol`` (for quasi-static steps
+the natural tolerance is the coarser step: both runs then lie in [Θ*, Θ* + Δ] of a
+path-independent threshold Θ*). Cases with NaN (failed, or no event before the tilt limit) are
+left out of a pair.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
         var: e.g. 'theta_s' or 'theta_moving' [degree].
         axis: the refinement dimension (e.g. the zipped 'tilt' axis).
         chain: level indices along ``axis``, coarse to fine (at least two).
-        tol: the largest |difference| of the last pair that counts as converged [var's unit].
+        tol: the largest ``|difference|`` of the last pair that counts as converged [var's unit].
     """
     da = variable(ds, var, (axis, seed_dim), "convergence")
     n = da.sizes[axis]

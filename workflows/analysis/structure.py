@@ -119,7 +119,7 @@ def psi6(
 
     Returns:
         (n_elem,) complex per-element psi6 (0 for an element without bonds), and the global
-        |<psi6>| over the counted elements (nan if none).
+        ``|<psi6>|`` over the counted elements (nan if none).
     """
     pos = np.asarray(pos, dtype=np.float64)
     n = pos.shape[0]
@@ -140,7 +140,7 @@ class AxisOrder(NamedTuple):
     """Orientational order of grain axes (grains with n >= 2 elements).
 
     Attributes:
-        s: nematic order |<exp(2 i phi)>|, 1 if all axes are parallel, ~0 if random or spread
+        s: nematic order ``|<exp(2 i phi)>|``, 1 if all axes are parallel, ~0 if random or spread
             equally over the three lattice directions [1].
         lattice_aligned_fraction: fraction of axes within the tolerance of 0, 60, 120 degrees
             (plus ``lattice_angle``) [1].
@@ -215,7 +215,7 @@ class StructureResult:
         n_surface: mobile elements in the surface layer.
         n_bulk: counted elements outside the wall layer.
         n_bulk_defects: defects among them.
-        psi6_global: |<psi6>| over the counted elements.
+        psi6_global: ``|<psi6>|`` over the counted elements.
         axis_order_s: nematic order of grain axes (n >= 2), nan without such grains.
         lattice_aligned_fraction: axes within tolerance of a lattice direction, nan if none.
         n_axes: number of grains with an axis.

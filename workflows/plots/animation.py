@@ -199,7 +199,7 @@ def avalanche_figure(fail: FailingStep, radius: float, case: str, dpi: float = 1
     """The pile at Θs coloured by how far each element moved in the failing step.
 
     Elements are drawn where the step left them (``fail.after``), coloured by
-    |r_after − r_before| / r_g; the dashed line is the free surface before the step (highest
+    ``|r_after − r_before| / r_g``; the dashed line is the free surface before the step (highest
     element centre per column 2 r_g wide), the colour bar marks the detector's threshold d*.
 
     Args:

@@ -4,7 +4,7 @@ Contract: ``parse_grid`` reads the [grid] table into ``Axis`` objects (appending
 every bad axis), ``expand`` takes the product of the axes in file order (C order: the last axis
 varies fastest) over the base values, and ``check_cases`` builds the engine objects of every
 case, checks them (stability limit, grain and pile against the box) and gives each its
-identity. Axis forms, keyed by a dotted path ('model.k_g') or a unique short name ('k_g'):
+identity. Axis forms, keyed by a dotted path ('model.k_g') or a unique short name ('k_g')::
 
     aspect = [1, 2, 3]                                   # explicit list
     k_g = {start = 10, stop = 40, num = 4}               # linear range, both ends included
