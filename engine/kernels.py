@@ -1359,6 +1359,55 @@ def _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start, nbr_i
 
 
 @njit(**JIT_FLAGS)
+def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, pairs,
+                         entry, n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
+                         anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
+    """_fire_loads with static friction (section 8): the slip of each spring is the move since
+    the last evaluation (pos - pos_prev, angle - ang_prev; h = 1), the damping velocities are
+    zero, the history is committed and pos_prev, ang_prev set to the current configuration."""
+    for i in range(pos.shape[0]):
+        sv[i, 0] = pos[i, 0] - pos_prev[i, 0]
+        sv[i, 1] = pos[i, 1] - pos_prev[i, 1]
+    for g in range(angle.shape[0]):
+        sw[g] = angle[g] - ang_prev[g]
+    # no damping: vel is zero, and so is wz, the angular velocities the damping sees
+    om = _friction_forces(pos, vel, wz, sv, sw, 1.0, grain_of, pairs, entry, n_mobile, planes,
+                          p, gx, gy, hist, plane_xi, anchor_xi, hist, plane_xi, anchor_xi, force,
+                          tau, ovl)
+    pos_prev[:] = pos
+    ang_prev[:] = angle
+    rf = 0.0
+    rt = 0.0
+    for g in range(mass.shape[0]):
+        fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
+        for i in range(grain_start[g], grain_start[g + 1]):
+            tq += tau[i]
+        if not multi[g]:
+            tq = 0.0
+        load[g, 0] = fx
+        load[g, 1] = fy
+        load[g, 2] = tq
+        w = mass[g] * p.gravity
+        rf = max(rf, math.sqrt(fx * fx + fy * fy) / w)
+        rt = max(rt, abs(tq) / (w * p.radius))
+    return rf, rt, om
+
+
+@njit(**JIT_FLAGS)
+def _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, mm, mw,
+               pairs, entry, nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy, mass, multi,
+               hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
+    """One force evaluation of FIRE, frictionless (_fire_loads) or with friction."""
+    if friction:
+        return _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start,
+                                    grain_of, pairs, entry, n_mobile, planes, p, gx, gy, mass,
+                                    multi, hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw,
+                                    wz, load)
+    return _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start, nbr_idx, half,
+                       n_mobile, planes, p, gx, gy, mass, multi, load)
+
+
+@njit(**JIT_FLAGS)
 def _fire_place(pos, com, angle, grain_start, body_offset, pos_ref, limit2):
     """Element centres from the grain positions and angles, with the move checks:
     (number of non-finite moves, number of moves beyond the limit)."""
@@ -1392,7 +1441,8 @@ def _fire_place(pos, com, angle, grain_start, body_offset, pos_ref, limit2):
 @njit(**JIT_FLAGS)
 def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start, body_offset,
                   mass, inertia, nbr_start, nbr_idx, pos_ref, planes, p, fp, gravity_angle, mode,
-                  skin, max_iter, fire_state, fire_counts, out):
+                  skin, max_iter, fire_state, fire_counts, out, grain_of, hist, plane_xi,
+                  anchor_xi, pos_prev, ang_prev):
     """Up to max_iter FIRE iterations toward a local minimum of U (see the section comment).
 
     Args:
@@ -1414,6 +1464,12 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
             1 if the Euler step of a velocity reset is pending (a rebuild came between)].
         out: (3,) float64, filled with (force residual, torque residual, max overlap) at the
             last force evaluation.
+        grain_of: (n_elem,) grain of each element (-1: wall).
+        hist, plane_xi, anchor_xi: static friction's history (section 8; list-aligned,
+            (n_mobile, n_plane), (n_mobile, 2) [length]), updated in place; used when
+            p.mu > 0 or p.stick, else left alone.
+        pos_prev, ang_prev: (n_elem, 2), (n_grain,) the configuration of the last force
+            evaluation, whose move is each spring's slip (friction only), kept between calls.
 
     Returns:
         (status, iterations, force_evaluations): status CONVERGED, OK (max_iter taken), REBUILD
@@ -1430,10 +1486,20 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
         mw = mm
     gx = p.gravity * math.sin(gravity_angle)
     gy = -p.gravity * math.cos(gravity_angle)
+    friction = p.mu > 0.0 or p.stick > 0.0
+    if friction:
+        pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    else:
+        pairs = np.zeros((0, 2), dtype=np.int32)
+        entry = np.zeros(0, dtype=np.int64)
+    tau = np.zeros(n_mobile)
+    sv = np.zeros((pos.shape[0], 2) if friction else (0, 2))
+    sw = np.zeros(n_grain if friction else 0)
+    wz = np.zeros(n_grain if friction else 0)
     multi = np.empty(n_grain, dtype=np.bool_)
     reach = np.zeros(n_grain)
     for g in range(n_grain):
-        multi[g] = grain_start[g + 1] - grain_start[g] > 1
+        multi[g] = grain_start[g + 1] - grain_start[g] > 1 or p.rolling > 0.0
         for i in range(grain_start[g], grain_start[g + 1]):
             d = math.sqrt(body_offset[i, 0] ** 2 + body_offset[i, 1] ** 2)
             reach[g] = max(reach[g], d)
@@ -1444,8 +1510,10 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
     n_neg = fire_counts[1]
     n_total = fire_counts[2]
     pending = fire_counts[3]
-    rf, rt, om = _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start, nbr_idx,
-                             half, n_mobile, planes, p, gx, gy, mass, multi, load)
+    rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
+                            grain_of, mm, mw, pairs, entry, nbr_start, nbr_idx, half, n_mobile,
+                            planes, p, gx, gy, mass, multi, hist, plane_xi, anchor_xi, pos_prev,
+                            ang_prev, sv, sw, wz, load)
     evals = 1
     status = OK
     done = 0
@@ -1492,9 +1560,11 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
                     pending = 1
                     status = REBUILD
                     break
-                rf, rt, om = _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw,
-                                         nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy,
-                                         mass, multi, load)
+                rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle,
+                                        grain_start, grain_of, mm, mw, pairs, entry, nbr_start,
+                                        nbr_idx, half, n_mobile, planes, p, gx, gy, mass, multi,
+                                        hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw,
+                                        wz, load)
                 evals += 1
         pending = 0
         # semi-implicit Euler of the fictitious dynamics, then FIRE's velocity mixing
@@ -1538,8 +1608,10 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
         if n_far > 0:
             status = REBUILD
             break
-        rf, rt, om = _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start,
-                                 nbr_idx, half, n_mobile, planes, p, gx, gy, mass, multi, load)
+        rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
+                                grain_of, mm, mw, pairs, entry, nbr_start, nbr_idx, half,
+                                n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
+                                anchor_xi, pos_prev, ang_prev, sv, sw, wz, load)
         evals += 1
         if om > p.overlap_max:
             status = OVERLAP
@@ -1556,3 +1628,362 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
     out[1] = rt
     out[2] = om
     return status, done, evals
+
+
+# ---- 8. static friction: tangential history (Cundall-Strack) -------------------------------------
+# ContactParams.mu > 0 or stick plates (KernelParams.mu, .stick). The paper's forces stay as they
+# are (elastic, normal damping, viscous shear gamma_s at the element centres, plate drag); added:
+#   - per contact, a tangential spring on the slip xi of the contact points (the standard
+#     Cundall-Strack update, LAMMPS pair gran/hooke/history):
+#         xi += h v_t,  v_t = (v_i - v_j).t + r_g (w_i + w_j),  t = (-n_y, n_x), n from i to j,
+#         f_t = -(k_t m xi + gamma_t m_d v_t),  and if |f_t| > mu |F_n|:  f_t scaled to
+#         mu |F_n| and xi = -(f_t + gamma_t m_d v_t) / (k_t m)  (the spring slid),
+#     F_n = k_g m overlap + gamma m_d (v_i - v_j).n the normal force; f_t t acts at the contact
+#     point, r_g from each centre (LAMMPS's lever arm), so both elements also get the torque
+#     r_g f_t. xi is a scalar: in 2D the spring lies along t, and with t_ji = -t_ij the slip and
+#     xi are the same seen from either element, so a pair needs one value. A contact that opens
+#     forgets it (xi = 0);
+#   - against each flat wall, the same spring (n the wall's inward normal N, t = (-N_y, N_x),
+#     v_t = v_i.t - r_g w_i, torque -r_g f_t);
+#   - stick plates: an anchor per mobile element, xi_p += h v_i (a 2-vector), force -k_t m xi_p
+#     capped at mu_p m g in magnitude (then xi_p = -F / (k_t m)); the plate drag -eta m v stays.
+# The slip increment is h times a "slip velocity" given apart from the velocities that damp: the
+# dynamics passes vel, omega and h = dt (x_{n+1} - x_n = dt v_{n+1} in semi-implicit Euler, so
+# xi is the contact points' relative displacement); the energy minimisation passes the
+# displacements since its last force evaluation with h = 1 and zero velocities (no damping).
+# History lives in an array aligned with the neighbour list (one value per entry; only entries
+# with j > i are used, so a full list and a half list hold it alike); Simulation moves it across
+# rebuilds and spatial sorting (``history_to_list``, ``history_from_list``). Serial, in list order:
+# the result does not depend on the thread count. The frictional dynamics integrates by
+# semi-implicit Euler (params.check_dynamics refuses the others); single elements rotate only
+# with KernelParams.rolling.
+
+
+@njit(**INLINE_FLAGS)
+def _cs_spring(xi, vt, ktm, ct, cap):
+    """Cundall-Strack spring: (xi, f_t) after capping |f_t| = |k_t m xi + c v_t| at ``cap``."""
+    f = -(ktm * xi + ct * vt)
+    af = abs(f)
+    if af > cap:
+        f = f * (cap / af)
+        xi = -(f + ct * vt) / ktm
+    return xi, f
+
+
+@njit(**JIT_FLAGS)
+def upper_pairs(nbr_start, nbr_idx, n_mobile, half):
+    """Each pair of the list once, in list order: (pairs (n, 2) int32, entry (n,) int64, the
+    list entry of each). A half list holds every pair once (whichever row it is in); of a full
+    list, the entries of row i with j > i."""
+    n = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            if half or nbr_idx[k] > i:
+                n += 1
+    pairs = np.empty((n, 2), dtype=np.int32)
+    entry = np.empty(n, dtype=np.int64)
+    q = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            if half or j > i:
+                pairs[q, 0] = i
+                pairs[q, 1] = j
+                entry[q] = k
+                q += 1
+    return pairs, entry
+
+
+@njit(**JIT_FLAGS)
+def history_to_list(contacts, contact_xi, nbr_start, nbr_idx, half, out_hist):
+    """Put each contact's xi on the list entry ``upper_pairs`` uses for its pair; every other
+    entry 0. Contacts the list does not hold are dropped (open, if the list was built at these
+    positions: it holds every pair within the cutoff). Returns the number dropped."""
+    out_hist[:] = 0.0
+    n_mobile = nbr_start.shape[0] - 1
+    lost = 0
+    for c in range(contacts.shape[0]):
+        a = min(contacts[c, 0], contacts[c, 1])
+        b = max(contacts[c, 0], contacts[c, 1])
+        found = False
+        for k in range(nbr_start[a], nbr_start[a + 1]):
+            if nbr_idx[k] == b:
+                out_hist[k] = contact_xi[c]
+                found = True
+                break
+        if half and not found and b < n_mobile:  # a half list may hold it in row b
+            for k in range(nbr_start[b], nbr_start[b + 1]):
+                if nbr_idx[k] == a:
+                    out_hist[k] = contact_xi[c]
+                    found = True
+                    break
+        lost += int(not found)
+    return lost
+
+
+@njit(**JIT_FLAGS)
+def history_from_list(nbr_start, nbr_idx, hist, n_mobile, half):
+    """The stretched springs of a list-aligned history (the entries ``upper_pairs`` uses):
+    (contacts (n, 2) int64, each row (smaller, larger index), xi (n,)), in list order."""
+    n = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            if (half or nbr_idx[k] > i) and hist[k] != 0.0:
+                n += 1
+    contacts = np.empty((n, 2), dtype=np.int64)
+    xi = np.empty(n)
+    q = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            if (half or j > i) and hist[k] != 0.0:
+                contacts[q, 0] = min(i, j)
+                contacts[q, 1] = max(i, j)
+                xi[q] = hist[k]
+                q += 1
+    return contacts, xi
+
+
+@njit(**JIT_FLAGS)
+def _friction_forces(pos, vel, omega, sv, sw, h, grain_of, pairs, entry, n_mobile, planes, p,
+                     gx, gy, hist_in, plane_in, anchor_in, hist_out, plane_out, anchor_out,
+                     force, tau, ovl):
+    """Element forces and spin torques with static friction (section comment); the new
+    history goes to the ``*_out`` arrays (the ``*_in`` ones, to commit). Returns the largest
+    overlap.
+
+    Args:
+        pos, vel: (n_elem, 2) centres [length] and the velocities that damp [length/time].
+        omega: (n_grain,) angular velocities that damp [rad/time].
+        sv, sw, h: slip velocities (n_elem, 2), (n_grain,) and their factor [time]: the slip
+            increment is h (sv_i - sv_j).t + h r_g (sw_i + sw_j).
+        grain_of: (n_elem,) grain of each element (-1: wall).
+        pairs, entry: ``upper_pairs`` of the list; hist_in/out: (capacity,) list-aligned xi.
+        plane_in/out: (n_mobile, n_plane); anchor_in/out: (n_mobile, 2) [length].
+        force: (n_mobile, 2) out [force]; tau: (n_mobile,) out: torque of the tangential
+            forces about each element centre [force length]; ovl: (n_mobile,) out.
+    """
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
+    radius = p.radius
+    m = p.mass
+    md_m = 0.5 * m if p.reduced_mass > 0.0 else m
+    ktm = p.k_t * m
+    kgm = p.k_g * m
+    mu = p.mu
+    cap_p = p.mu_p * m * p.gravity
+    stick = p.stick > 0.0
+    om_all = 0.0
+    for i in range(n_mobile):
+        xi_ = pos[i, 0]
+        yi_ = pos[i, 1]
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        gi = grain_of[i]
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        tq = 0.0
+        if stick:
+            ax_ = anchor_in[i, 0] + h * sv[i, 0]
+            ay_ = anchor_in[i, 1] + h * sv[i, 1]
+            fax = -ktm * ax_
+            fay = -ktm * ay_
+            mag = math.sqrt(fax * fax + fay * fay)
+            if mag > cap_p:
+                sc = cap_p / mag
+                fax *= sc
+                fay *= sc
+                ax_ = -fax / ktm
+                ay_ = -fay / ktm
+            anchor_out[i, 0] = ax_
+            anchor_out[i, 1] = ay_
+            fx += fax
+            fy += fay
+        om = 0.0
+        for q in range(planes.shape[0]):
+            nx = planes[q, 0]
+            ny = planes[q, 1]
+            d = nx * xi_ + ny * yi_ - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, nx, ny, p)
+                fx += ax
+                fy += ay
+                if mu > 0.0:
+                    vt = -vxi * ny + vyi * nx - radius * omega[gi]
+                    slip = h * (-sv[i, 0] * ny + sv[i, 1] * nx - radius * sw[gi])
+                    fn = abs(kgm * ov - p.gamma * m * (vxi * nx + vyi * ny))
+                    xi, ft = _cs_spring(plane_in[i, q] + slip, vt, ktm, p.gamma_t * m, mu * fn)
+                    plane_out[i, q] = xi
+                    fx -= ft * ny
+                    fy += ft * nx
+                    tq -= radius * ft
+                else:
+                    plane_out[i, q] = 0.0
+                if ov > om:
+                    om = ov
+            else:
+                plane_out[i, q] = 0.0
+        force[i, 0] = fx
+        force[i, 1] = fy
+        tau[i] = tq
+        ovl[i] = om
+        if om > om_all:
+            om_all = om
+    for q in range(pairs.shape[0]):
+        iu = np.uint64(pairs[q, 0])
+        j = pairs[q, 1]
+        ju = np.uint64(j)
+        k = entry[q]
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            mobile = j < n_mobile
+            dvx = vel[iu, 0] - vel[ju, 0]
+            dvy = vel[iu, 1] - vel[ju, 1]
+            ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_m if mobile else cn_w,
+                                  gs_m if mobile else gs_w)
+            if mu > 0.0:
+                inv = 1.0 / math.sqrt(r2)
+                nx = dx * inv
+                ny = dy * inv
+                md = md_m if mobile else m
+                wsum = omega[grain_of[iu]]
+                ssum = sw[grain_of[iu]]
+                if mobile:
+                    wsum += omega[grain_of[ju]]
+                    ssum += sw[grain_of[ju]]
+                vt = -dvx * ny + dvy * nx + radius * wsum
+                slip = h * (-(sv[iu, 0] - sv[ju, 0]) * ny + (sv[iu, 1] - sv[ju, 1]) * nx
+                            + radius * ssum)
+                fn = abs(kgm * ov + p.gamma * md * (dvx * nx + dvy * ny))
+                xi, ft = _cs_spring(hist_in[k] + slip, vt, ktm, p.gamma_t * md, mu * fn)
+                hist_out[k] = xi
+                ax -= ft * ny
+                ay += ft * nx
+                tau[iu] += radius * ft
+                if mobile:
+                    tau[ju] += radius * ft
+            else:
+                hist_out[k] = 0.0
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            if mobile:
+                force[ju, 0] -= ax
+                force[ju, 1] -= ay
+                ovl[ju] = max(ovl[ju], ov)
+            ovl[iu] = max(ovl[iu], ov)
+            if ov > om_all:
+                om_all = ov
+        else:
+            hist_out[k] = 0.0
+    return om_all
+
+
+@njit(**JIT_FLAGS)
+def _euler_friction(dt, grain_start, body_offset, inv_mass, inertia, force, tau, pos, vel, com,
+                    angle, com_vel, omega, acc, alpha, pos_ref, limit2, rolling):
+    """Euler step of every grain with the spin torques of the tangential forces (torque
+    sum d_i x F_i + tau_i); single elements rotate only when ``rolling``. Returns (n
+    non-finite, n beyond the move limit)."""
+    n_bad = 0
+    n_far = 0
+    for g in range(inv_mass.shape[0]):
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        x = com[g, 0]
+        y = com[g, 1]
+        fx = 0.0
+        fy = 0.0
+        tq = 0.0
+        for i in range(s, e):
+            fx += force[i, 0]
+            fy += force[i, 1]
+            tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0] + tau[i]
+        if e - s == 1 and not rolling:
+            tq = 0.0
+        x, y, a, vx, vy, w, ax, ay, al = _euler_body(
+            x, y, angle[g], com_vel[g, 0], com_vel[g, 1], omega[g], fx, fy, tq, inv_mass[g],
+            inertia[g], dt)
+        com[g, 0] = x
+        com[g, 1] = y
+        angle[g] = a
+        com_vel[g, 0] = vx
+        com_vel[g, 1] = vy
+        omega[g] = w
+        acc[g, 0] = ax
+        acc[g, 1] = ay
+        alpha[g] = al
+        c = math.cos(a)
+        sn = math.sin(a)
+        for i in range(s, e):
+            xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y, vx,
+                                          vy, w)
+            pos[i, 0] = xe
+            pos[i, 1] = ye
+            vel[i, 0] = vxe
+            vel[i, 1] = vye
+            b, f = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+            n_bad += b
+            n_far += f
+    return n_bad, n_far
+
+
+@njit(**JIT_FLAGS)
+def advance_friction(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc, alpha,
+                     grain_start, grain_of, body_offset, mass, inertia, nbr_start, nbr_idx,
+                     pos_ref, planes, hist, plane_xi, anchor_xi, p, gravity_angle, gravity_rate,
+                     move_walls, n_steps, skin, half):
+    """``advance`` with static friction (section comment): semi-implicit Euler, serial.
+
+    Args: as for ``advance``, and tau: (n_mobile,) work array [force length]; grain_of:
+    (n_elem,); hist: (capacity,) list-aligned contact xi, plane_xi (n_mobile, n_plane),
+    anchor_xi (n_mobile, 2) [length], all updated in place; half: the list is a half list
+    (any other list is full; the friction pass is serial and visits each pair once either way).
+
+    Returns:
+        (status, steps_done, gravity_angle, max_overlap) as ``advance``.
+    """
+    n_mobile = body_offset.shape[0]
+    limit2 = 0.25 * skin * skin
+    dt = p.dt
+    theta = gravity_angle
+    inv_mass = 1.0 / mass
+    pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    rolling = p.rolling > 0.0
+    om = 0.0
+    for step in range(n_steps):
+        gx = p.gravity * math.sin(theta)
+        gy = -p.gravity * math.cos(theta)
+        om_step = _friction_forces(pos, vel, omega, vel, omega, dt, grain_of, pairs, entry,
+                                   n_mobile, planes, p, gx, gy, hist, plane_xi, anchor_xi, hist,
+                                   plane_xi, anchor_xi, force, tau, ovl)
+        n_bad, n_far = _euler_friction(dt, grain_start, body_offset, inv_mass, inertia, force,
+                                       tau, pos, vel, com, angle, com_vel, omega, acc, alpha,
+                                       pos_ref, limit2, rolling)
+        if move_walls:
+            w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
+            n_bad += w_bad
+            n_far += w_far
+        theta += gravity_rate * dt
+        om = max(om, om_step)
+        if n_bad > 0:
+            return NONFINITE, step + 1, theta, om
+        if om_step > p.overlap_max:
+            return OVERLAP, step + 1, theta, om
+        if n_far > 0:
+            return REBUILD, step + 1, theta, om
+    return OK, n_steps, theta, om
+
+
+@njit(**JIT_FLAGS)
+def compute_forces_friction(pos, vel, omega, grain_of, nbr_start, nbr_idx, half, n_mobile, planes,
+                            p, gravity_angle, dt, hist, plane_xi, anchor_xi, out_force, out_tau,
+                            out_ovl):
+    """Element forces and spin torques the next frictional step would apply (the pending slip
+    dt v included), the history left as it is."""
+    gx = p.gravity * math.sin(gravity_angle)
+    gy = -p.gravity * math.cos(gravity_angle)
+    pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    _friction_forces(pos, vel, omega, vel, omega, dt, grain_of, pairs, entry, n_mobile, planes,
+                     p, gx, gy, hist, plane_xi, anchor_xi, hist.copy(), plane_xi.copy(),
+                     anchor_xi.copy(), out_force, out_tau, out_ovl)

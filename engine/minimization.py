@@ -33,11 +33,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import kernels
 from .errors import Unstable
 from .params import field_meta, param
 from .simulation import Simulation
+from .state import State
 
 MINIMIZE_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "stuck", "stopped")
 
@@ -190,6 +192,14 @@ def minimize(
     sim.rebuild()
     rebuilds = 1
     pos_ref = s.pos.copy()
+    # static friction: the springs' slips are the moves of the minimisation (kernels section
+    # 8), their history on the list this driver passes (the public numbering), from and back
+    # to the State at every rebuild and at the end
+    nbr_start, nbr_idx = sim.neighbor_list()
+    half = sim.mode == kernels.SERIAL_HALF
+    hist = _history_on(s, nbr_start, nbr_idx, half) if sim.friction else np.zeros(0)
+    pos_prev = s.pos.copy()
+    ang_prev = s.angle.copy()
     fire_state = np.array([fp.dt_max * settings.dt_start / settings.dt_max, fp.alpha_start])
     fire_counts = np.zeros(4, dtype=np.int64)
     out = np.zeros(3)
@@ -200,18 +210,23 @@ def minimize(
     status_name = "max_iterations"
     while True:
         n = min(settings.check_every, settings.max_iterations - iterations)
-        nbr_start, nbr_idx = sim.neighbor_list()
         status, done, evals = kernels.minimize_fire(
             s.pos, s.vel, force, ovl, s.com, s.angle, s.com_vel, s.omega, s.grain_start,
             s.body_offset, s.mass, s.inertia, nbr_start, nbr_idx, pos_ref, s.planes, sim.kp, fp,
             s.gravity_angle, sim.mode, sim.run_params.skin, n, fire_state, fire_counts, out,
+            s.grain_of, hist, s.plane_xi, s.anchor_xi, pos_prev, ang_prev,
         )
         iterations += int(done)
         evaluations += int(evals)
         if status == kernels.REBUILD:
+            if sim.friction:
+                _history_off(s, nbr_start, nbr_idx, hist, half)
             sim.rebuild()
             rebuilds += 1
             pos_ref[...] = s.pos
+            nbr_start, nbr_idx = sim.neighbor_list()
+            if sim.friction:
+                hist = _history_on(s, nbr_start, nbr_idx, half)
             continue
         if status == kernels.NONFINITE:
             raise Unstable("nonfinite", iterations,
@@ -234,6 +249,8 @@ def minimize(
             break
         if iterations >= settings.max_iterations:
             break
+    if sim.friction:
+        _history_off(s, nbr_start, nbr_idx, hist, half)
     s.com_vel[:] = 0.0
     s.omega[:] = 0.0
     s.acc[:] = 0.0
@@ -248,3 +265,18 @@ def minimize(
         rebuilds=rebuilds,
         max_overlap=float(out[2]),
     )
+
+
+def _history_on(s: State, nbr_start: NDArray[np.int64], nbr_idx: NDArray[np.int64],
+                half: bool) -> NDArray[np.float64]:
+    """The State's contact history aligned with a list (kernels.history_to_list)."""
+    hist = np.zeros(nbr_idx.shape[0])
+    kernels.history_to_list(s.contacts, s.contact_xi, nbr_start, nbr_idx, half, hist)
+    return hist
+
+
+def _history_off(s: State, nbr_start: NDArray[np.int64], nbr_idx: NDArray[np.int64],
+                 hist: NDArray[np.float64], half: bool) -> None:
+    """A list-aligned contact history back into the State."""
+    s.contacts, s.contact_xi = kernels.history_from_list(nbr_start, nbr_idx, hist, s.n_mobile,
+                                                         half)

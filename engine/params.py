@@ -14,12 +14,14 @@ from dataclasses import dataclass, field, fields
 from functools import cache
 from typing import Any, Literal, NamedTuple, TypeVar
 
+from numpy import bool_ as np_bool
+
 from .errors import ParameterError
 
 Integrator = Literal["euler", "verlet"]
 Dynamics = Literal["inertial", "overdamped"]
 DampingMass = Literal["element", "reduced"]
-PlateFriction = Literal["viscous", "coulomb"]
+PlateFriction = Literal["viscous", "coulomb", "stick"]
 # the allowed values, derived from the types (exported: callers and tests use them)
 INTEGRATORS: tuple[str, ...] = typing.get_args(Integrator)
 DYNAMICS: tuple[str, ...] = typing.get_args(Dynamics)
@@ -43,6 +45,12 @@ class KernelParams(NamedTuple):
     v_reg: float
     dt: float
     overlap_max: float  # absolute overlap that counts as a blow-up [length]
+    # static friction (kernels section 8); read only by the frictional entry points
+    mu: float  # interparticle friction coefficient
+    k_t: float  # tangential spring constant k_t = k_t_ratio k_g [1/time^2]
+    gamma_t: float  # tangential dashpot at the contact point [1/time]
+    stick: float  # 1.0: stick-slip plate anchors of capacity mu_p m g; 0.0: none
+    rolling: float  # 1.0: single elements rotate (disks of inertia m r_g^2/2)
 
 
 # the paper's dimensionless base units; UDUNITS knows none of them (they are not SI units)
@@ -168,10 +176,27 @@ class ContactParams:
         damping_mass: 'element' (m_d = m, the paper as printed) or 'reduced'
             (m_d = m_i m_j / (m_i + m_j), the Gallas-type codes; immobile elements count as
             infinitely heavy).
-        plate_friction: 'viscous' (-eta m v, default) or 'coulomb' (-mu_p m g v/|v|,
-            regularised as -mu_p m g v / max(|v|, v_reg) below v_reg).
-        mu_p: Coulomb plate friction coefficient (used only when plate_friction = 'coulomb').
+        plate_friction: 'viscous' (-eta m v, default), 'coulomb' (-mu_p m g v/|v|,
+            regularised as -mu_p m g v / max(|v|, v_reg) below v_reg: no static regime) or
+            'stick' (the viscous drag plus a stick-slip anchor per element: a spring k_t m xi_p
+            on the element's displacement xi_p since it last slipped, capped at mu_p m g, so
+            a loaded element sticks exactly until the load exceeds mu_p m g; kernels section 8).
+        mu_p: plate friction coefficient ('coulomb' and 'stick'; unused by 'viscous').
         v_reg: regularisation speed of the Coulomb plate friction [length/time].
+        mu: interparticle friction coefficient: a tangential spring per contact
+            (Cundall-Strack), k_t m xi on the tangential slip xi of the contact points,
+            capped at mu |F_n| by sliding, besides the viscous shear gamma_s; also against
+            flat walls. 0 (the default) is the paper's model, computed by the frictionless
+            kernels bit for bit.
+        k_t_ratio: tangential spring constant over k_g (k_t = k_t_ratio k_g) [1]; 2/7, the
+            usual ratio of the DEM codes (Silbert et al. 2001; LAMMPS gran/hooke/history's
+            suggestion), also the anchors' stiffness.
+        gamma_t: damping of the tangential spring, at the contact point and inside the cap
+            (-gamma_t m_d v_t of the contact points, with grain and disk rotation) [1/time];
+            0: the viscous shear gamma_s at the element centres is the only tangential
+            damping (the paper's). Rolling disks need it: gamma_s does not reach their spin.
+        rolling: single elements rotate as disks of inertia m r_g^2/2 (tangential forces at
+            the contact point turn them); False: they carry no rotation (the paper's model).
     """
 
     k_g: float = param(20.0, "1/time^2", "spring constant")
@@ -185,6 +210,10 @@ class ContactParams:
     plate_friction: PlateFriction = param("viscous", "1", "plate friction law")
     mu_p: float = param(0.3, "1", "Coulomb plate friction coefficient")
     v_reg: float = param(1e-4, "length/time", "regularisation speed of the Coulomb friction")
+    mu: float = param(0.0, "1", "interparticle friction coefficient")
+    k_t_ratio: float = param(2.0 / 7.0, "1", "tangential spring constant over k_g")
+    gamma_t: float = param(0.0, "1/time", "tangential dashpot at the contact point")
+    rolling: bool = param(False, "1", "single elements rotate as disks")
 
     def __post_init__(self) -> None:
         own = "ContactParams"
@@ -197,7 +226,18 @@ class ContactParams:
         check_range(own, "mass", self.mass, 0.0, open_low=True)
         check_range(own, "mu_p", self.mu_p, 0.0)
         check_range(own, "v_reg", self.v_reg, 0.0, open_low=True)
+        check_range(own, "mu", self.mu, 0.0)
+        check_range(own, "k_t_ratio", self.k_t_ratio, 0.0, open_low=True)
+        check_range(own, "gamma_t", self.gamma_t, 0.0)
         check_choices(self)
+        if not isinstance(self.rolling, (bool, np_bool)):
+            raise ParameterError(own, "rolling", self.rolling, "true or false")
+
+    @property
+    def friction(self) -> bool:
+        """True when contacts or plates carry static friction (history springs): mu > 0, or
+        stick plates with mu_p > 0. Only then do the frictional kernels run."""
+        return self.mu > 0.0 or (self.plate_friction == "stick" and self.mu_p > 0.0)
 
     def as_dict(self) -> dict[str, float | str]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -248,19 +288,30 @@ class RunParams:
 
 
 def check_dynamics(contact: ContactParams, run: RunParams) -> None:
-    """Refuse contact parameters the chosen dynamics cannot use (ValueError naming both)."""
+    """Refuse contact parameters the chosen dynamics cannot use (ParameterError naming the
+    run's field, with the contact's value that excludes it)."""
+    if contact.friction and run.dynamics == "overdamped":
+        raise ParameterError(
+            "RunParams", "dynamics", run.dynamics,
+            "'inertial' with static friction (mu > 0 or stick plates): the overdamped "
+            "velocity solve needs forces linear in the velocity, which capped springs are not")
+    if contact.friction and run.integrator != "euler":
+        raise ParameterError(
+            "RunParams", "integrator", run.integrator,
+            "'euler' with static friction (mu > 0 or stick plates; the frictional kernels "
+            "integrate by semi-implicit Euler)")
     if run.dynamics != "overdamped":
         return
-    if contact.plate_friction != "viscous":
-        raise ValueError(
-            f"plate_friction = {contact.plate_friction!r} with dynamics = 'overdamped'; allowed: "
-            "'viscous' (the overdamped velocity solve needs forces linear in the velocity)"
-        )
+    if contact.plate_friction not in ("viscous", "stick"):
+        raise ParameterError(
+            "RunParams", "dynamics", run.dynamics,
+            f"'inertial' with plate_friction = {contact.plate_friction!r} (the overdamped "
+            "velocity solve needs forces linear in the velocity)")
     if not contact.eta > 0.0:
-        raise ValueError(
-            f"eta = {contact.eta!r} with dynamics = 'overdamped'; allowed: eta > 0 (a grain "
-            "without contacts has no defined velocity without plate drag)"
-        )
+        raise ParameterError(
+            "RunParams", "dynamics", run.dynamics,
+            f"'inertial' with eta = {contact.eta!r} (overdamped: a grain without contacts has "
+            "no defined velocity without plate drag)")
 
 
 def as_kernel(contact: ContactParams, run: RunParams) -> KernelParams:
@@ -279,4 +330,9 @@ def as_kernel(contact: ContactParams, run: RunParams) -> KernelParams:
         v_reg=float(contact.v_reg),
         dt=float(run.dt),
         overlap_max=float(run.overlap_max_fraction * contact.radius),
+        mu=float(contact.mu),
+        k_t=float(contact.k_t_ratio * contact.k_g),
+        gamma_t=float(contact.gamma_t),
+        stick=1.0 if contact.plate_friction == "stick" and contact.mu_p > 0.0 else 0.0,
+        rolling=1.0 if contact.rolling else 0.0,
     )

@@ -37,14 +37,24 @@ SORT_MIN_ELEMENTS = 10_000
 # the State fields that the kernels change (copied between the public and the sorted State)
 _ELEMENT_FIELDS = ("pos", "vel")
 _GRAIN_FIELDS = ("com", "angle", "com_vel", "omega", "acc", "alpha")
+# the per-element friction history (rows: mobile elements)
+_MOBILE_HISTORY = ("plane_xi", "anchor_xi")
 
 
-def _take_dynamic(src: State, dst: State, elements: np.ndarray, grains: np.ndarray) -> None:
-    """dst's element fields = src's at ``elements``, grain fields at ``grains``; scalars copied."""
+def _take_dynamic(src: State, dst: State, elements: np.ndarray, grains: np.ndarray,
+                  inverse: np.ndarray) -> None:
+    """dst's element fields = src's at ``elements``, grain fields at ``grains``; scalars copied;
+    the friction history renumbered (``inverse``: src element -> dst element)."""
     for name in _ELEMENT_FIELDS:
         np.take(getattr(src, name), elements, axis=0, out=getattr(dst, name))
     for name in _GRAIN_FIELDS:
         np.take(getattr(src, name), grains, axis=0, out=getattr(dst, name))
+    n_mobile = src.n_mobile
+    for name in _MOBILE_HISTORY:
+        np.take(getattr(src, name), elements[:n_mobile], axis=0, out=getattr(dst, name))
+    pairs = inverse[src.contacts]
+    dst.contacts = np.sort(pairs, axis=1) if pairs.size else pairs.reshape(0, 2)
+    dst.contact_xi = src.contact_xi.copy()
     dst.gravity_angle, dst.time, dst.step = src.gravity_angle, src.time, src.step
 
 
@@ -157,6 +167,12 @@ class Simulation:
         self._nbr_start = np.zeros(n_mobile + 1, dtype=np.int64)
         self._nbr_idx = np.zeros(max(16, 8 * n_mobile), dtype=np.int64)
         self._pos_ref = state.pos.copy()
+        # static friction (kernels section 8): the contact history aligned with the list
+        # (valid once imported from the State: _import_history), the spin torques
+        self.friction = self.contact.friction
+        self._hist = np.zeros(self._nbr_idx.shape[0])
+        self._hist_valid = False
+        self._tau = np.zeros(n_mobile)
         self._phase = 0
         # (total, soft, gravity angle) at the last energy check (see _check_energy)
         self._energy_ref: tuple[float, float, float] | None = None
@@ -178,15 +194,49 @@ class Simulation:
         return self._work
 
     def _pull(self) -> None:
-        """Public state -> the sorted copy (the caller may have changed the public one)."""
-        if self._work is not self.state:
-            _take_dynamic(self.state, self._work, self._eorder, self._gorder)
-            self._work.planes = self.state.planes
+        """Public state -> the kernels' (the caller may have changed the public one)."""
+        self._pull_arrays()
+        self._import_history()
 
     def _push(self) -> None:
-        """The sorted copy -> public state, in the public order."""
+        """The kernels' state -> public state, in the public order."""
+        self._export_history()
+        self._push_arrays()
+
+    def _pull_arrays(self) -> None:
+        """Public state -> the sorted copy (arrays only)."""
         if self._work is not self.state:
-            _take_dynamic(self._work, self.state, self._einv, self._ginv)
+            _take_dynamic(self.state, self._work, self._eorder, self._gorder, self._einv)
+            self._work.planes = self.state.planes
+
+    def _push_arrays(self) -> None:
+        """The sorted copy -> public state (arrays only)."""
+        if self._work is not self.state:
+            _take_dynamic(self._work, self.state, self._einv, self._ginv, self._eorder)
+
+    def _import_history(self, fresh: bool = False) -> None:
+        """The kernels' State's contact history -> the list-aligned buffer. A stretched spring
+        that an old list does not hold means the list is stale for these positions (the caller
+        moved them): rebuild, which imports again; one that a ``fresh`` list (built at these
+        positions) does not hold is an open contact, and forgotten."""
+        if not self.friction:
+            return
+        s = self._work
+        lost = kernels.history_to_list(s.contacts, s.contact_xi, self._nbr_start, self._nbr_idx,
+                                       self.mode == kernels.SERIAL_HALF, self._hist)
+        self._hist_valid = True
+        if lost and not fresh:
+            self._hist_valid = False
+            self._rebuild()
+
+    def _export_history(self) -> None:
+        """The list-aligned buffer -> the kernels' State (when it holds the current history)."""
+        if not (self.friction and self._hist_valid):
+            return
+        s = self._work
+        s.contacts, s.contact_xi = kernels.history_from_list(
+            self._nbr_start, self._nbr_idx, self._hist, s.n_mobile,
+            self.mode == kernels.SERIAL_HALF)
 
     def _sort(self) -> None:
         """Renumber the sorted copy in cell order of the grain centres (cell side: the list
@@ -196,7 +246,7 @@ class Simulation:
         order = neighbors.spatial_order(w.com[self._ginv], self.cutoff)
         if np.array_equal(order, self._gorder):
             return  # the common case in a pile at rest: no copy at all
-        self._push()
+        self._push_arrays()
         n_mobile = p.n_mobile
         sizes = np.diff(p.grain_start)[order]
         start = np.zeros(p.n_grain + 1, dtype=np.int64)
@@ -213,14 +263,18 @@ class Simulation:
         np.take(p.body_offset, emob, axis=0, out=w.body_offset)
         np.take(p.mass, order, out=w.mass)
         np.take(p.inertia, order, out=w.inertia)
-        self._pull()
+        self._pull_arrays()
 
     def rebuild(self) -> None:
         """Rebuild the neighbour list at the current positions."""
-        self._pull()
+        self._pull_arrays()
+        self._hist_valid = False  # the State's history is the current one
         self._rebuild()
 
     def _rebuild(self) -> None:
+        # the history leaves the old list for the State and comes back onto the new one
+        self._export_history()
+        self._hist_valid = False
         if self.spatial_sort:
             self._sort()
         s = self._work
@@ -230,11 +284,13 @@ class Simulation:
         )
         if need > self._nbr_idx.shape[0]:
             self._nbr_idx = np.zeros(int(need * 1.5) + 16, dtype=np.int64)
+            self._hist = np.zeros(self._nbr_idx.shape[0])
             neighbors.build_neighbors(
                 s.pos, s.grain_of, s.n_mobile, self.cutoff, half, self._nbr_start, self._nbr_idx
             )
         self._pos_ref[...] = s.pos
         self.counters.rebuilds += 1
+        self._import_history(fresh=True)
 
     def neighbor_list(self) -> tuple[np.ndarray, np.ndarray]:
         """(nbr_start, nbr_idx) CSR of the current list in the public numbering (a view; do not
@@ -264,6 +320,14 @@ class Simulation:
 
     def _forces(self) -> None:
         s = self._work
+        if self.friction:
+            kernels.compute_forces_friction(
+                s.pos, s.vel, s.omega, s.grain_of, self._nbr_start, self._nbr_idx,
+                self.mode == kernels.SERIAL_HALF, s.n_mobile, s.planes, self.kp,
+                s.gravity_angle, self.run_params.dt, self._hist, s.plane_xi,
+                s.anchor_xi, self._force, self._tau, self._ovl,
+            )
+            return
         kernels.compute_forces(
             s.pos, s.vel, self._nbr_start, self._nbr_idx, s.n_mobile, s.planes, self.kp,
             s.gravity_angle, self.mode, self._force, self._ovl,
@@ -281,6 +345,11 @@ class Simulation:
         self._forces()
         out = np.zeros((s.n_grain, 3))
         kernels.grain_loads(s.grain_start, s.pos, s.com, self._force, out)
+        if self.friction:
+            # the tangential forces' torques about the element centres, on the grains that turn
+            spin = np.add.reduceat(self._tau, s.grain_start[:-1]) if s.n_grain else self._tau[:0]
+            turns = (np.diff(s.grain_start) > 1) | self.contact.rolling
+            out[:, 2] += np.where(turns, spin, 0.0)
         return out
 
     def _prime(self) -> None:
@@ -301,6 +370,10 @@ class Simulation:
             s.pos, s.com, s.com_vel, s.omega, s.mass, s.inertia, self._nbr_start, self._nbr_idx,
             s.n_mobile, s.planes, self.kp, s.gravity_angle, self.mode == kernels.SERIAL_HALF,
         )
+        if self.friction:  # the tangential springs and anchors: (1/2) k_t m xi^2 each
+            stretched = (float(np.dot(self._hist, self._hist)) + float(np.sum(s.plane_xi ** 2))
+                         + float(np.sum(s.anchor_xi ** 2)))
+            ue += 0.5 * self.kp.k_t * self.contact.mass * stretched
         return Energies(ke, ue, ug)
 
     def reset_energy_reference(self) -> None:
@@ -358,6 +431,16 @@ class Simulation:
                         rp.skin,
                     )
                     self.counters.cg_iterations += int(iters)
+                    phase = 0
+                elif self.friction:
+                    status, done, theta, om = kernels.advance_friction(
+                        s.pos, s.vel, self._force, self._tau, self._ovl, s.com, s.angle,
+                        s.com_vel, s.omega, s.acc, s.alpha, s.grain_start, s.grain_of,
+                        s.body_offset, s.mass, s.inertia, self._nbr_start, self._nbr_idx,
+                        self._pos_ref, s.planes, self._hist, s.plane_xi, s.anchor_xi, self.kp,
+                        s.gravity_angle, self.gravity_rate, self.move_walls, n, rp.skin,
+                        self.mode == kernels.SERIAL_HALF,
+                    )
                     phase = 0
                 else:
                     status, done, theta, om, phase = kernels.advance(

@@ -17,9 +17,12 @@ from .shapes import Shape
 
 _FLOAT_FIELDS = (
     "pos", "vel", "body_offset", "com", "angle", "com_vel", "omega", "acc", "alpha",
-    "mass", "inertia", "planes",
+    "mass", "inertia", "planes", "contact_xi", "plane_xi", "anchor_xi",
 )
-_INT_FIELDS = ("grain_of", "grain_start", "wall_id")
+_INT_FIELDS = ("grain_of", "grain_start", "wall_id", "contacts")
+# the contact history (static friction, kernels section 8): states saved before it existed
+# have none, which is the state of a frictionless pile
+HISTORY_FIELDS = ("contacts", "contact_xi", "plane_xi", "anchor_xi")
 
 
 @dataclass(eq=False)
@@ -43,6 +46,13 @@ class State:
         wall_id: (n_elem - n_mobile,) which wall each immobile element lines
             (0 floor, 1 left, 2 right, 3 top).
         planes: (n_plane, 3) flat walls n.x >= c as rows (n_x, n_y, c), e.g. a smooth floor.
+        contacts: (n_contact, 2) element pairs (i < j; j may be a wall element) whose
+            tangential spring is stretched (static friction; empty without).
+        contact_xi: (n_contact,) their tangential slip xi along t = (-n_y, n_x), n the unit
+            vector from i to j, since the contact formed or last slid [length].
+        plane_xi: (n_mobile, n_plane) the same against each flat wall [length].
+        anchor_xi: (n_mobile, 2) each element's displacement since its stick-slip plate anchor
+            last slid [length].
         gravity_angle: theta of SPEC §1 [rad]; gravity is g (sin theta, -cos theta).
         time: simulated time [time].
         step: steps taken.
@@ -63,6 +73,10 @@ class State:
     inertia: NDArray[np.float64]
     wall_id: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     planes: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    contacts: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    contact_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    plane_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    anchor_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
     gravity_angle: float = 0.0
     time: float = 0.0
     step: int = 0
@@ -73,9 +87,15 @@ class State:
         for name in _INT_FIELDS:
             setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.int64))
         self.planes = self.planes.reshape(-1, 3)
+        self.contacts = self.contacts.reshape(-1, 2)
         n_elem = self.pos.shape[0]
         n_grain = self.grain_start.shape[0] - 1
         n_mobile = int(self.grain_start[-1])
+        n_plane = self.planes.shape[0]
+        if self.plane_xi.size == 0:
+            self.plane_xi = np.zeros((n_mobile, n_plane))
+        if self.anchor_xi.size == 0:
+            self.anchor_xi = np.zeros((n_mobile, 2))
         checks = {
             "pos": (self.pos.shape, (n_elem, 2)),
             "vel": (self.vel.shape, (n_elem, 2)),
@@ -90,6 +110,9 @@ class State:
             "mass": (self.mass.shape, (n_grain,)),
             "inertia": (self.inertia.shape, (n_grain,)),
             "wall_id": (self.wall_id.shape, (n_elem - n_mobile,)),
+            "contact_xi": (self.contact_xi.shape, (self.contacts.shape[0],)),
+            "plane_xi": (self.plane_xi.shape, (n_mobile, n_plane)),
+            "anchor_xi": (self.anchor_xi.shape, (n_mobile, 2)),
         }
         for name, (got, want) in checks.items():
             if got != want:
@@ -135,10 +158,10 @@ class State:
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray | float | int]) -> State:
         names = (*_FLOAT_FIELDS, *_INT_FIELDS, "gravity_angle", "time", "step")
-        missing = [n for n in names if n not in arrays]
+        missing = [n for n in names if n not in arrays and n not in HISTORY_FIELDS]
         if missing:
             raise ValueError(f"State.from_arrays: missing {missing}")
-        return cls(**{n: arrays[n] for n in names})  # type: ignore[arg-type]  # names checked
+        return cls(**{n: arrays[n] for n in names if n in arrays})  # type: ignore[arg-type]
 
     def mobile_pos(self) -> NDArray[np.float64]:
         return self.pos[: self.n_mobile]

@@ -114,19 +114,21 @@ class TiltSettings:
 
 
 
-AQS_FRICTION = ("'steps' or 'ramp' with plate_friction = 'coulomb': a Coulomb plate force "
-                "holds a loaded grain at rest up to mu_p m g, a static friction that the "
-                "minimised energy (elastic + gravitational) does not have")
+AQS_FRICTION = ("'steps' or 'ramp' with plate_friction = 'coulomb': the regularised Coulomb "
+                "plate force has no static regime the minimiser could hold (plate_friction = "
+                "'stick' is static plate friction that 'aqs' honours)")
 
 
 def check_quasi_static(settings: TiltSettings, contact: ContactParams) -> None:
     """Refuse an 'aqs' tilt of a model whose statics the minimiser does not represent.
 
     Viscous plate drag and the contact damping vanish at rest, so the minima of the elastic and
-    gravitational energy are the model's static equilibria; a Coulomb plate force does not
-    vanish for a grain pushed at rest (it resists up to mu_p m g), so with it the minimiser
-    would miss every pile the plates hold (readings at 705 elements gave exactly the viscous
-    angles).
+    gravitational energy are the model's static equilibria; static friction (mu > 0, 'stick'
+    plates) is a set of capped springs whose slips the minimisation follows (kernels section
+    8), so its equilibria are found too. The regularised Coulomb plate force ('coulomb') does
+    not vanish for a grain pushed at rest and has no spring the minimiser could hold, so with
+    it the minimiser would miss every pile the plates hold (readings at 705 elements gave
+    exactly the viscous angles): refused.
 
     Raises:
         ParameterError: naming TiltSettings.mode.

@@ -234,8 +234,8 @@ def check_spec(o: CaseSpec) -> None:
             f"k_g = {o.contact.k_g:g}, gamma = {o.contact.gamma:g}, "
             f"gamma_s = {o.contact.gamma_s:g}, eta = {o.contact.eta:g}",
         ) from e
-    except ValueError as e:  # dynamics against the contact law (params.check_dynamics)
-        raise KeyRefused("model.dynamics", f"'inertial' here: {e}") from e
+    except engine.ParameterError as e:  # the run against the contact law (check_dynamics)
+        raise KeyRefused(f"model.{e.name}", e.allowed_text) from e
     if isinstance(o.settings, engine.TiltSettings):
         try:
             engine.check_quasi_static(o.settings, o.contact)

@@ -157,8 +157,8 @@ def test_overdamped_dynamics_has_its_own_limit_and_refuses_coulomb_plates():
     assert msg.startswith("s.toml: model.dt = 0.2 — allowed: dt < 0.121")
     assert "stability limit of the overdamped dynamics for k_g = 20" in msg
     msg = one(BASE + '[model]\ndynamics = "overdamped"\nplate_friction = "coulomb"\n')
-    assert msg.startswith('s.toml: model.dynamics = "overdamped" — allowed: \'inertial\' here: '
-                          "plate_friction = 'coulomb' with dynamics = 'overdamped'")
+    assert msg.startswith('s.toml: model.dynamics = "overdamped" — allowed: \'inertial\' with '
+                          "plate_friction = 'coulomb'")
     assert one(BASE + '[model]\ndynamics = "brownian"\n') == (
         's.toml: model.dynamics = "brownian" — allowed: one of "inertial", "overdamped"')
 
