@@ -96,7 +96,18 @@ def tangential_decay_rate(contact: ContactParams, against_wall: bool = False) ->
 
 
 def _lattice_matrices(contact: ContactParams, nq: int = 24) -> tuple[np.ndarray, np.ndarray]:
-    """K(q) and C(q) per unit mass, (n_q, 2, 2) each, for the triangular lattice."""
+    """K(q) and C(q) per unit mass for the triangular lattice: (n_q, 2, 2) each, or (n_q, 3, 3)
+    with rolling disks (the third coordinate the disk's turn, scaled by sqrt(I/m) = r_g/sqrt 2
+    so that the mass matrix is the identity).
+
+    Static friction (ContactParams.friction) adds the tangential springs k_t of every bond
+    (sticking, the stiffest state), their dashpot gamma_t, and the plate anchors' k_t. A bond's
+    contact-point slip under a Bloch wave (u, phi) e^{i q.a} is s_b = (1 - e_b) t_b.u +
+    r_g (1 + e_b) phi, e_b = e^{i q.a_b}; summed over the six bonds (each shared by two
+    elements) its energy gives K_t(q) = k_t / 2 sum_b conj(c_b) c_b^T with c_b = ((1 - e_b) t_b,
+    sqrt 2 (1 + e_b)) in the scaled coordinates, which for translation alone is
+    k_t sum_b (1 - cos q.a_b) t_b t_b^T.
+    """
     md = 0.5 if contact.damping_mass == "reduced" else 1.0
     angles = np.deg2rad(np.arange(0, 360, 60))
     n = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # bond directions (unit)
@@ -114,24 +125,41 @@ def _lattice_matrices(contact: ContactParams, nq: int = 24) -> tuple[np.ndarray,
     gam = contact.gamma * md
     gs = contact.gamma_s * md
     c = np.einsum("qb,bij->qij", w, gam * nn + gs * tt)
-    if contact.plate_friction == "viscous":
+    if contact.plate_friction in ("viscous", "stick"):
         c = c + contact.eta * np.eye(2)
-    return k, c
+    if not contact.friction:
+        return k, c
+    k_t = contact.k_t_ratio * contact.k_g
+    g_t = contact.gamma_t * md
+    anchor = k_t if contact.plate_friction == "stick" and contact.mu_p > 0 else 0.0
+    if not contact.rolling:
+        k = k + k_t * np.einsum("qb,bij->qij", w, tt) + anchor * np.eye(2)
+        c = c + g_t * np.einsum("qb,bij->qij", w, tt)
+        return k, c
+    e = np.exp(1j * (q @ a.T))  # (n_q, 6)
+    cb = np.concatenate([(1.0 - e)[..., None] * t[None], (math.sqrt(2.0) * (1.0 + e))[..., None]],
+                        axis=2)  # (n_q, 6, 3)
+    outer = 0.5 * np.einsum("qbi,qbj->qij", np.conj(cb), cb)
+    k3 = np.zeros((q.shape[0], 3, 3), dtype=complex)
+    c3 = np.zeros((q.shape[0], 3, 3), dtype=complex)
+    k3[:, :2, :2] = k + anchor * np.eye(2)
+    c3[:, :2, :2] = c
+    return k3 + k_t * outer, c3 + g_t * outer
 
 
 def _step_matrix(k: np.ndarray, c: np.ndarray, dt: float, integrator: str) -> np.ndarray:
-    """(n_q, 4, 4) linear map of one step on (x, v) for x'' = -K x - C v."""
-    nq = k.shape[0]
-    eye = np.broadcast_to(np.eye(2), (nq, 2, 2))
-    m = np.zeros((nq, 4, 4))
+    """(n_q, 2d, 2d) linear map of one step on (x, v) for x'' = -K x - C v, K and C (n_q, d, d)."""
+    nq, d = k.shape[0], k.shape[1]
+    eye = np.broadcast_to(np.eye(d), (nq, d, d))
+    m = np.zeros((nq, 2 * d, 2 * d), dtype=np.result_type(k, c))
     if integrator == "euler":
         # v' = v + dt(-K x - C v); x' = x + dt v'
         vx = -dt * k
         vv = eye - dt * c
-        m[:, 2:, :2] = vx
-        m[:, 2:, 2:] = vv
-        m[:, :2, :2] = eye + dt * vx
-        m[:, :2, 2:] = dt * vv
+        m[:, d:, :d] = vx
+        m[:, d:, d:] = vv
+        m[:, :d, :d] = eye + dt * vx
+        m[:, :d, d:] = dt * vv
         return m
     # velocity Verlet, predicted velocity v + dt a for the force (kernels._verlet_*)
     h = 0.5 * dt
@@ -151,10 +179,10 @@ def _step_matrix(k: np.ndarray, c: np.ndarray, dt: float, integrator: str) -> np
     a1_x = -k @ x1_x - c @ vp_x
     a1_v = -k @ x1_v - c @ vp_v
     # v' = v_half + h a'
-    m[:, :2, :2] = x1_x
-    m[:, :2, 2:] = x1_v
-    m[:, 2:, :2] = vh_x + h * a1_x
-    m[:, 2:, 2:] = vh_v + h * a1_v
+    m[:, :d, :d] = x1_x
+    m[:, :d, d:] = x1_v
+    m[:, d:, :d] = vh_x + h * a1_x
+    m[:, d:, d:] = vh_v + h * a1_v
     return m
 
 
@@ -171,7 +199,7 @@ def _critical_dt_cached(contact: ContactParams, integrator: str) -> float:
         return _spectral_radius(k, c, dt, integrator) <= 1.0 + tol
 
     lo = 0.0
-    hi = 4.0 / math.sqrt(6.0 * contact.k_g)  # twice the undamped limit 2/omega_max
+    hi = 4.0 / math.sqrt(6.0 * contact.k_g)  # twice the frictionless undamped limit 2/omega_max
     while stable(hi):
         lo, hi = hi, 2.0 * hi
         if hi > 1e6:
