@@ -1359,9 +1359,9 @@ def _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start, nbr_i
 
 
 @njit(**JIT_FLAGS)
-def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, pairs,
-                         entry, n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
-                         anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
+def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, fmm,
+                         fmm_e, fmw, fmw_e, n_mobile, planes, p, gx, gy, mass, multi, hist,
+                         plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
     """_fire_loads with static friction (section 8): the slip of each spring is the move since
     the last evaluation (pos - pos_prev, angle - ang_prev; h = 1), the damping velocities are
     zero, the history is committed and pos_prev, ang_prev set to the current configuration."""
@@ -1371,9 +1371,9 @@ def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, gra
     for g in range(angle.shape[0]):
         sw[g] = angle[g] - ang_prev[g]
     # no damping: vel is zero, and so is wz, the angular velocities the damping sees
-    om = _friction_forces(pos, vel, wz, sv, sw, 1.0, grain_of, pairs, entry, n_mobile, planes,
-                          p, gx, gy, hist, plane_xi, anchor_xi, hist, plane_xi, anchor_xi, force,
-                          tau, ovl)
+    om = _friction_forces(pos, vel, wz, sv, sw, 1.0, False, grain_of, fmm, fmm_e, fmw, fmw_e,
+                          n_mobile, planes, p, gx, gy, True, False, hist, plane_xi, anchor_xi, hist,
+                          plane_xi, anchor_xi, force, tau, ovl)
     pos_prev[:] = pos
     ang_prev[:] = angle
     rf = 0.0
@@ -1395,14 +1395,14 @@ def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, gra
 
 @njit(**JIT_FLAGS)
 def _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, mm, mw,
-               pairs, entry, nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy, mass, multi,
-               hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
+               fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy,
+               mass, multi, hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
     """One force evaluation of FIRE, frictionless (_fire_loads) or with friction."""
     if friction:
         return _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start,
-                                    grain_of, pairs, entry, n_mobile, planes, p, gx, gy, mass,
-                                    multi, hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw,
-                                    wz, load)
+                                    grain_of, fmm, fmm_e, fmw, fmw_e, n_mobile, planes, p, gx,
+                                    gy, mass, multi, hist, plane_xi, anchor_xi, pos_prev,
+                                    ang_prev, sv, sw, wz, load)
     return _fire_loads(pos, vel, force, ovl, com, grain_start, mm, mw, nbr_start, nbr_idx, half,
                        n_mobile, planes, p, gx, gy, mass, multi, load)
 
@@ -1488,10 +1488,12 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
     gy = -p.gravity * math.cos(gravity_angle)
     friction = p.mu > 0.0 or p.stick > 0.0
     if friction:
-        pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+        fmm, fmm_e, fmw, fmw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
     else:
-        pairs = np.zeros((0, 2), dtype=np.int32)
-        entry = np.zeros(0, dtype=np.int64)
+        fmm = np.zeros((0, 2), dtype=np.int32)
+        fmm_e = np.zeros(0, dtype=np.int64)
+        fmw = fmm
+        fmw_e = fmm_e
     tau = np.zeros(n_mobile)
     sv = np.zeros((pos.shape[0], 2) if friction else (0, 2))
     sw = np.zeros(n_grain if friction else 0)
@@ -1511,9 +1513,9 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
     n_total = fire_counts[2]
     pending = fire_counts[3]
     rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
-                            grain_of, mm, mw, pairs, entry, nbr_start, nbr_idx, half, n_mobile,
-                            planes, p, gx, gy, mass, multi, hist, plane_xi, anchor_xi, pos_prev,
-                            ang_prev, sv, sw, wz, load)
+                            grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx, half,
+                            n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi, anchor_xi,
+                            pos_prev, ang_prev, sv, sw, wz, load)
     evals = 1
     status = OK
     done = 0
@@ -1561,10 +1563,10 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
                     status = REBUILD
                     break
                 rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle,
-                                        grain_start, grain_of, mm, mw, pairs, entry, nbr_start,
-                                        nbr_idx, half, n_mobile, planes, p, gx, gy, mass, multi,
-                                        hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw,
-                                        wz, load)
+                                        grain_start, grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e,
+                                        nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy,
+                                        mass, multi, hist, plane_xi, anchor_xi, pos_prev,
+                                        ang_prev, sv, sw, wz, load)
                 evals += 1
         pending = 0
         # semi-implicit Euler of the fictitious dynamics, then FIRE's velocity mixing
@@ -1609,8 +1611,8 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
             status = REBUILD
             break
         rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
-                                grain_of, mm, mw, pairs, entry, nbr_start, nbr_idx, half,
-                                n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
+                                grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx,
+                                half, n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
                                 anchor_xi, pos_prev, ang_prev, sv, sw, wz, load)
         evals += 1
         if om > p.overlap_max:
@@ -1672,26 +1674,39 @@ def _cs_spring(xi, vt, ktm, ct, cap):
 
 @njit(**JIT_FLAGS)
 def upper_pairs(nbr_start, nbr_idx, n_mobile, half):
-    """Each pair of the list once, in list order: (pairs (n, 2) int32, entry (n,) int64, the
-    list entry of each). A half list holds every pair once (whichever row it is in); of a full
-    list, the entries of row i with j > i."""
-    n = 0
-    for i in range(n_mobile):
-        for k in range(nbr_start[i], nbr_start[i + 1]):
-            if half or nbr_idx[k] > i:
-                n += 1
-    pairs = np.empty((n, 2), dtype=np.int32)
-    entry = np.empty(n, dtype=np.int64)
-    q = 0
+    """Each pair of the list once, in list order, as two flat sequences with the list entry of
+    each: (mobile-mobile (n_mm, 2) int32, their entries (n_mm,) int64, mobile-immobile (n_mw, 2),
+    their entries). A half list holds every pair once (whichever row it is in); of a full list,
+    the entries of row i with j > i (a wall's index is above every mobile one)."""
+    n_mm = 0
+    n_mw = 0
     for i in range(n_mobile):
         for k in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[k]
-            if half or j > i:
-                pairs[q, 0] = i
-                pairs[q, 1] = j
-                entry[q] = k
-                q += 1
-    return pairs, entry
+            if j >= n_mobile:
+                n_mw += 1
+            elif half or j > i:
+                n_mm += 1
+    mm = np.empty((n_mm, 2), dtype=np.int32)
+    mm_e = np.empty(n_mm, dtype=np.int64)
+    mw = np.empty((n_mw, 2), dtype=np.int32)
+    mw_e = np.empty(n_mw, dtype=np.int64)
+    a = 0
+    b = 0
+    for i in range(n_mobile):
+        for k in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[k]
+            if j >= n_mobile:
+                mw[b, 0] = i
+                mw[b, 1] = j
+                mw_e[b] = k
+                b += 1
+            elif half or j > i:
+                mm[a, 0] = i
+                mm[a, 1] = j
+                mm_e[a] = k
+                a += 1
+    return mm, mm_e, mw, mw_e
 
 
 @njit(**JIT_FLAGS)
@@ -1744,10 +1759,31 @@ def history_from_list(nbr_start, nbr_idx, hist, n_mobile, half):
     return contacts, xi
 
 
+@njit(**INLINE_FLAGS)
+def _contact_cs(dx, dy, r2, dvx, dvy, wsum, sdx, sdy, ssum, h, moving, xi0, dia, kgm, gm, cn, gsm,
+                ktm, ct, mu, radius):
+    """A touching pair's force on i with its tangential spring (section comment): the paper's
+    force of ``_contact`` (one square root and one division) plus f_t t. dx, dy = r_j - r_i;
+    dvx, dvy = v_i - v_j; wsum = w_i + w_j (damping); sdx, sdy, ssum: the same of the slip
+    velocities, times h, unless ``moving`` (the slip velocities are the velocities: the slip is
+    h v_t); xi0: the spring before. Returns (F_x, F_y, overlap, xi, f_t)."""
+    r = math.sqrt(r2)
+    inv = 1.0 / r
+    ov = dia - r
+    nx = dx * inv
+    ny = dy * inv
+    vn = dvx * nx + dvy * ny
+    s = -kgm * ov - cn * vn
+    vt = -dvx * ny + dvy * nx + radius * wsum
+    slip = h * vt if moving else h * (-sdx * ny + sdy * nx + radius * ssum)
+    xi, ft = _cs_spring(xi0 + slip, vt, ktm, ct, mu * abs(kgm * ov + gm * vn))
+    return s * nx + gsm * dvx - ft * ny, s * ny + gsm * dvy + ft * nx, ov, xi, ft
+
+
 @njit(**JIT_FLAGS)
-def _friction_forces(pos, vel, omega, sv, sw, h, grain_of, pairs, entry, n_mobile, planes, p,
-                     gx, gy, hist_in, plane_in, anchor_in, hist_out, plane_out, anchor_out,
-                     force, tau, ovl):
+def _friction_forces(pos, vel, omega, sv, sw, h, moving, grain_of, mm, mm_e, mw, mw_e, n_mobile,
+                     planes, p, gx, gy, spin, track, hist_in, plane_in, anchor_in, hist_out,
+                     plane_out, anchor_out, force, tau, ovl):
     """Element forces and spin torques with static friction (section comment); the new
     history goes to the ``*_out`` arrays (the ``*_in`` ones, to commit). Returns the largest
     overlap.
@@ -1757,11 +1793,19 @@ def _friction_forces(pos, vel, omega, sv, sw, h, grain_of, pairs, entry, n_mobil
         omega: (n_grain,) angular velocities that damp [rad/time].
         sv, sw, h: slip velocities (n_elem, 2), (n_grain,) and their factor [time]: the slip
             increment is h (sv_i - sv_j).t + h r_g (sw_i + sw_j).
+        moving: sv and sw are vel and omega (the dynamics): the contacts' slip is then h v_t,
+            computed once.
         grain_of: (n_elem,) grain of each element (-1: wall).
-        pairs, entry: ``upper_pairs`` of the list; hist_in/out: (capacity,) list-aligned xi.
-        plane_in/out: (n_mobile, n_plane); anchor_in/out: (n_mobile, 2) [length].
+        mm, mm_e, mw, mw_e: ``upper_pairs`` of the list; hist_in/out: (capacity,) list-aligned
+            xi. plane_in/out: (n_mobile, n_plane); anchor_in/out: (n_mobile, 2) [length].
+        spin: some grain turns (composite grains, or rolling disks); else omega and sw are 0
+            and not read, and tau is not summed (nothing turns).
+        track: keep each element's largest overlap in ovl (else ovl holds the flat walls'
+            only, as in _forces_half; the returned maximum is always exact).
         force: (n_mobile, 2) out [force]; tau: (n_mobile,) out: torque of the tangential
             forces about each element centre [force length]; ovl: (n_mobile,) out.
+
+    Summation order per element: gravity, plate and flat walls, mobile partners, immobile ones.
     """
     dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
@@ -1773,105 +1817,155 @@ def _friction_forces(pos, vel, omega, sv, sw, h, grain_of, pairs, entry, n_mobil
     cap_p = p.mu_p * m * p.gravity
     stick = p.stick > 0.0
     om_all = 0.0
-    for i in range(n_mobile):
-        xi_ = pos[i, 0]
-        yi_ = pos[i, 1]
-        vxi = vel[i, 0]
-        vyi = vel[i, 1]
-        gi = grain_of[i]
-        fx, fy = _body_force(vxi, vyi, p, gx, gy)
-        tq = 0.0
-        if stick:
-            ax_ = anchor_in[i, 0] + h * sv[i, 0]
-            ay_ = anchor_in[i, 1] + h * sv[i, 1]
-            fax = -ktm * ax_
-            fay = -ktm * ay_
-            mag = math.sqrt(fax * fax + fay * fay)
-            if mag > cap_p:
-                sc = cap_p / mag
-                fax *= sc
-                fay *= sc
-                ax_ = -fax / ktm
-                ay_ = -fay / ktm
-            anchor_out[i, 0] = ax_
-            anchor_out[i, 1] = ay_
-            fx += fax
-            fy += fay
-        om = 0.0
-        for q in range(planes.shape[0]):
-            nx = planes[q, 0]
-            ny = planes[q, 1]
-            d = nx * xi_ + ny * yi_ - planes[q, 2]
-            if d < radius:
-                ov = radius - d
-                ax, ay = _plane_force(ov, vxi, vyi, nx, ny, p)
-                fx += ax
-                fy += ay
-                if mu > 0.0:
-                    vt = -vxi * ny + vyi * nx - radius * omega[gi]
-                    slip = h * (-sv[i, 0] * ny + sv[i, 1] * nx - radius * sw[gi])
-                    fn = abs(kgm * ov - p.gamma * m * (vxi * nx + vyi * ny))
-                    xi, ft = _cs_spring(plane_in[i, q] + slip, vt, ktm, p.gamma_t * m, mu * fn)
-                    plane_out[i, q] = xi
-                    fx -= ft * ny
-                    fy += ft * nx
-                    tq -= radius * ft
+    if planes.shape[0] == 0 and not stick and not p.coulomb > 0.0:
+        # the common case as a loop LLVM can vectorise (same operations as _body_force)
+        fgx = m * gx
+        fgy = m * gy
+        em = p.eta * m
+        for i in range(n_mobile):
+            force[i, 0] = fgx - em * vel[i, 0]
+            force[i, 1] = fgy - em * vel[i, 1]
+            tau[i] = 0.0
+            ovl[i] = 0.0
+    else:
+        for i in range(n_mobile):
+            xi_ = pos[i, 0]
+            yi_ = pos[i, 1]
+            vxi = vel[i, 0]
+            vyi = vel[i, 1]
+            wi = 0.0
+            swi = 0.0
+            if spin:
+                gi = grain_of[i]
+                wi = omega[gi]
+                swi = sw[gi]
+            fx, fy = _body_force(vxi, vyi, p, gx, gy)
+            tq = 0.0
+            if stick:
+                ax_ = anchor_in[i, 0] + h * sv[i, 0]
+                ay_ = anchor_in[i, 1] + h * sv[i, 1]
+                fax = -ktm * ax_
+                fay = -ktm * ay_
+                mag = math.sqrt(fax * fax + fay * fay)
+                if mag > cap_p:
+                    sc = cap_p / mag
+                    fax *= sc
+                    fay *= sc
+                    ax_ = -fax / ktm
+                    ay_ = -fay / ktm
+                anchor_out[i, 0] = ax_
+                anchor_out[i, 1] = ay_
+                fx += fax
+                fy += fay
+            om = 0.0
+            for q in range(planes.shape[0]):
+                nx = planes[q, 0]
+                ny = planes[q, 1]
+                d = nx * xi_ + ny * yi_ - planes[q, 2]
+                if d < radius:
+                    ov = radius - d
+                    ax, ay = _plane_force(ov, vxi, vyi, nx, ny, p)
+                    fx += ax
+                    fy += ay
+                    if mu > 0.0:
+                        vt = -vxi * ny + vyi * nx - radius * wi
+                        slip = h * (-sv[i, 0] * ny + sv[i, 1] * nx - radius * swi)
+                        fn = abs(kgm * ov - p.gamma * m * (vxi * nx + vyi * ny))
+                        xi, ft = _cs_spring(plane_in[i, q] + slip, vt, ktm, p.gamma_t * m,
+                                            mu * fn)
+                        plane_out[i, q] = xi
+                        fx -= ft * ny
+                        fy += ft * nx
+                        tq -= radius * ft
+                    else:
+                        plane_out[i, q] = 0.0
+                    if ov > om:
+                        om = ov
                 else:
                     plane_out[i, q] = 0.0
-                if ov > om:
-                    om = ov
-            else:
-                plane_out[i, q] = 0.0
-        force[i, 0] = fx
-        force[i, 1] = fy
-        tau[i] = tq
-        ovl[i] = om
-        if om > om_all:
-            om_all = om
-    for q in range(pairs.shape[0]):
-        iu = np.uint64(pairs[q, 0])
-        j = pairs[q, 1]
-        ju = np.uint64(j)
-        k = entry[q]
+            force[i, 0] = fx
+            force[i, 1] = fy
+            tau[i] = tq
+            ovl[i] = om
+            if om > om_all:
+                om_all = om
+    gm_m = p.gamma * md_m
+    gm_w = p.gamma * m
+    ct_m = p.gamma_t * md_m
+    ct_w = p.gamma_t * m
+    for q in range(mm.shape[0]):
+        iu = np.uint64(mm[q, 0])
+        ju = np.uint64(mm[q, 1])
+        k = mm_e[q]
         dx = pos[ju, 0] - pos[iu, 0]
         dy = pos[ju, 1] - pos[iu, 1]
         r2 = dx * dx + dy * dy
         if r2 < dia2:
-            mobile = j < n_mobile
             dvx = vel[iu, 0] - vel[ju, 0]
             dvy = vel[iu, 1] - vel[ju, 1]
-            ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_m if mobile else cn_w,
-                                  gs_m if mobile else gs_w)
             if mu > 0.0:
-                inv = 1.0 / math.sqrt(r2)
-                nx = dx * inv
-                ny = dy * inv
-                md = md_m if mobile else m
-                wsum = omega[grain_of[iu]]
-                ssum = sw[grain_of[iu]]
-                if mobile:
-                    wsum += omega[grain_of[ju]]
-                    ssum += sw[grain_of[ju]]
-                vt = -dvx * ny + dvy * nx + radius * wsum
-                slip = h * (-(sv[iu, 0] - sv[ju, 0]) * ny + (sv[iu, 1] - sv[ju, 1]) * nx
-                            + radius * ssum)
-                fn = abs(kgm * ov + p.gamma * md * (dvx * nx + dvy * ny))
-                xi, ft = _cs_spring(hist_in[k] + slip, vt, ktm, p.gamma_t * md, mu * fn)
+                wsum = 0.0
+                ssum = 0.0
+                if spin:
+                    gi = grain_of[iu]
+                    gj = grain_of[ju]
+                    wsum = omega[gi] + omega[gj]
+                    ssum = sw[gi] + sw[gj]
+                sdx = 0.0 if moving else sv[iu, 0] - sv[ju, 0]
+                sdy = 0.0 if moving else sv[iu, 1] - sv[ju, 1]
+                ax, ay, ov, xi, ft = _contact_cs(
+                    dx, dy, r2, dvx, dvy, wsum, sdx, sdy, ssum, h, moving, hist_in[k], dia, kgm,
+                    gm_m, cn_m, gs_m, ktm, ct_m, mu, radius)
                 hist_out[k] = xi
-                ax -= ft * ny
-                ay += ft * nx
-                tau[iu] += radius * ft
-                if mobile:
+                if spin:
+                    tau[iu] += radius * ft
                     tau[ju] += radius * ft
             else:
+                ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_m, gs_m)
                 hist_out[k] = 0.0
             force[iu, 0] += ax
             force[iu, 1] += ay
-            if mobile:
-                force[ju, 0] -= ax
-                force[ju, 1] -= ay
+            force[ju, 0] -= ax
+            force[ju, 1] -= ay
+            if track:
+                ovl[iu] = max(ovl[iu], ov)
                 ovl[ju] = max(ovl[ju], ov)
-            ovl[iu] = max(ovl[iu], ov)
+            if ov > om_all:
+                om_all = ov
+        else:
+            hist_out[k] = 0.0
+    for q in range(mw.shape[0]):
+        iu = np.uint64(mw[q, 0])
+        ju = np.uint64(mw[q, 1])
+        k = mw_e[q]
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            dvx = vel[iu, 0] - vel[ju, 0]
+            dvy = vel[iu, 1] - vel[ju, 1]
+            if mu > 0.0:
+                wsum = 0.0
+                ssum = 0.0
+                if spin:
+                    gi = grain_of[iu]
+                    wsum = omega[gi]
+                    ssum = sw[gi]
+                sdx = 0.0 if moving else sv[iu, 0] - sv[ju, 0]
+                sdy = 0.0 if moving else sv[iu, 1] - sv[ju, 1]
+                ax, ay, ov, xi, ft = _contact_cs(
+                    dx, dy, r2, dvx, dvy, wsum, sdx, sdy, ssum, h, moving, hist_in[k], dia, kgm,
+                    gm_w, cn_w, gs_w, ktm, ct_w, mu, radius)
+                hist_out[k] = xi
+                if spin:
+                    tau[iu] += radius * ft
+            else:
+                ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_w, gs_w)
+                hist_out[k] = 0.0
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            if track:
+                ovl[iu] = max(ovl[iu], ov)
             if ov > om_all:
                 om_all = ov
         else:
@@ -1883,13 +1977,37 @@ def _friction_forces(pos, vel, omega, sv, sw, h, grain_of, pairs, entry, n_mobil
 def _euler_friction(dt, grain_start, body_offset, inv_mass, inertia, force, tau, pos, vel, com,
                     angle, com_vel, omega, acc, alpha, pos_ref, limit2, rolling):
     """Euler step of every grain with the spin torques of the tangential forces (torque
-    sum d_i x F_i + tau_i); single elements rotate only when ``rolling``. Returns (n
-    non-finite, n beyond the move limit)."""
+    sum d_i x F_i + tau_i); single elements turn only when ``rolling`` (as disks, their centre
+    the grain's). Returns (n non-finite, n beyond the move limit)."""
     n_bad = 0
     n_far = 0
     for g in range(inv_mass.shape[0]):
         s = grain_start[g]
         e = grain_start[g + 1]
+        if e - s == 1:
+            x, y, vx, vy, ax, ay = _euler_point(com[g, 0], com[g, 1], com_vel[g, 0],
+                                                com_vel[g, 1], force[s, 0], force[s, 1],
+                                                inv_mass[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            pos[s, 0] = x
+            pos[s, 1] = y
+            vel[s, 0] = vx
+            vel[s, 1] = vy
+            if rolling:
+                al = tau[s] / inertia[g]
+                w = omega[g] + dt * al
+                omega[g] = w
+                angle[g] += dt * w
+                alpha[g] = al
+            b, f = _check_move(x, y, pos_ref[s, 0], pos_ref[s, 1], limit2)
+            n_bad += b
+            n_far += f
+            continue
         x = com[g, 0]
         y = com[g, 1]
         fx = 0.0
@@ -1899,8 +2017,6 @@ def _euler_friction(dt, grain_start, body_offset, inv_mass, inertia, force, tau,
             fx += force[i, 0]
             fy += force[i, 1]
             tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0] + tau[i]
-        if e - s == 1 and not rolling:
-            tq = 0.0
         x, y, a, vx, vy, w, ax, ay, al = _euler_body(
             x, y, angle[g], com_vel[g, 0], com_vel[g, 1], omega[g], fx, fy, tq, inv_mass[g],
             inertia[g], dt)
@@ -1948,18 +2064,24 @@ def advance_friction(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc,
     dt = p.dt
     theta = gravity_angle
     inv_mass = 1.0 / mass
-    pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    mm, mm_e, mw, mw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
     rolling = p.rolling > 0.0
+    points = mass.shape[0] == n_mobile  # every grain a single element
+    spin = rolling or not points
     om = 0.0
     for step in range(n_steps):
         gx = p.gravity * math.sin(theta)
         gy = -p.gravity * math.cos(theta)
-        om_step = _friction_forces(pos, vel, omega, vel, omega, dt, grain_of, pairs, entry,
-                                   n_mobile, planes, p, gx, gy, hist, plane_xi, anchor_xi, hist,
-                                   plane_xi, anchor_xi, force, tau, ovl)
-        n_bad, n_far = _euler_friction(dt, grain_start, body_offset, inv_mass, inertia, force,
-                                       tau, pos, vel, com, angle, com_vel, omega, acc, alpha,
-                                       pos_ref, limit2, rolling)
+        om_step = _friction_forces(pos, vel, omega, vel, omega, dt, True, grain_of, mm, mm_e, mw,
+                                   mw_e, n_mobile, planes, p, gx, gy, spin, False, hist, plane_xi,
+                                   anchor_xi, hist, plane_xi, anchor_xi, force, tau, ovl)
+        if points and not rolling:  # no turns at all: the branch-free loop of the dynamics
+            n_bad, n_far = _euler_points(dt, inv_mass, force, pos, vel, com, com_vel, acc,
+                                         pos_ref, limit2)
+        else:
+            n_bad, n_far = _euler_friction(dt, grain_start, body_offset, inv_mass, inertia,
+                                           force, tau, pos, vel, com, angle, com_vel, omega, acc,
+                                           alpha, pos_ref, limit2, rolling)
         if move_walls:
             w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
             n_bad += w_bad
@@ -1983,7 +2105,8 @@ def compute_forces_friction(pos, vel, omega, grain_of, nbr_start, nbr_idx, half,
     dt v included), the history left as it is."""
     gx = p.gravity * math.sin(gravity_angle)
     gy = -p.gravity * math.cos(gravity_angle)
-    pairs, entry = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
-    _friction_forces(pos, vel, omega, vel, omega, dt, grain_of, pairs, entry, n_mobile, planes,
-                     p, gx, gy, hist, plane_xi, anchor_xi, hist.copy(), plane_xi.copy(),
-                     anchor_xi.copy(), out_force, out_tau, out_ovl)
+    mm, mm_e, mw, mw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    spin = p.rolling > 0.0 or omega.shape[0] < n_mobile
+    _friction_forces(pos, vel, omega, vel, omega, dt, True, grain_of, mm, mm_e, mw, mw_e,
+                     n_mobile, planes, p, gx, gy, spin, True, hist, plane_xi, anchor_xi,
+                     hist.copy(), plane_xi.copy(), anchor_xi.copy(), out_force, out_tau, out_ovl)

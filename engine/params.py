@@ -208,7 +208,7 @@ class ContactParams:
     mass: float = param(1.0, "mass", "element mass m")
     damping_mass: DampingMass = param("element", "1", "mass of the damping forces")
     plate_friction: PlateFriction = param("viscous", "1", "plate friction law")
-    mu_p: float = param(0.3, "1", "Coulomb plate friction coefficient")
+    mu_p: float = param(0.3, "1", "plate friction coefficient (coulomb, stick)")
     v_reg: float = param(1e-4, "length/time", "regularisation speed of the Coulomb friction")
     mu: float = param(0.0, "1", "interparticle friction coefficient")
     k_t_ratio: float = param(2.0 / 7.0, "1", "tangential spring constant over k_g")

@@ -592,6 +592,8 @@ def _drop(
         state.alpha[:] = alphas
         _sync_element_velocities(state)
         state.time, state.step = time_now, step_now
+        if sim is not None:
+            _carry_history(sim.state, state)
         sim = Simulation(state, contact, run)
         if settings.feed == "slow":
             _run_until_quiet(sim, settings)
@@ -647,6 +649,18 @@ def _release_point(
         if others.shape[0] == 0 or float(dist.min()) >= d:
             return x, y, phi
     return None
+
+
+def _carry_history(old: State, new: State) -> None:
+    """The friction history of ``old`` in ``new``, the same pile with grains appended: the
+    mobile elements keep their indices, the wall elements (after them) move up."""
+    shift = new.n_mobile - old.n_mobile
+    contacts = old.contacts.copy()
+    contacts[contacts >= old.n_mobile] += shift
+    new.contacts = contacts
+    new.contact_xi = old.contact_xi.copy()
+    new.plane_xi[: old.n_mobile] = old.plane_xi
+    new.anchor_xi[: old.n_mobile] = old.anchor_xi
 
 
 def _sync_element_velocities(state: State) -> None:

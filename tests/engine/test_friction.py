@@ -286,6 +286,24 @@ def _sheared_pile(seed: int = 0) -> tuple[Packing, ContactParams]:
     return pk, contact
 
 
+def test_a_dropped_grain_keeps_the_springs_of_the_pile():
+    """The drop rebuilds its State for every grain it adds; the springs go with the pile
+    (the walls' indices move up by the new grain's elements)."""
+    from engine.preparation import _carry_history
+
+    pk, _contact = _sheared_pile()
+    old = pk.state
+    walls = old.pos[old.n_mobile:]
+    coms = np.concatenate([old.com, [[3.2, 7.0]]])
+    new = build_state([DIMER] * (old.n_grain + 1), coms, np.concatenate([old.angle, [0.0]]),
+                      walls, old.wall_id, 1.0, R_G, old.planes)
+    _carry_history(old, new)
+    assert new.contacts.shape == old.contacts.shape
+    # every spring joins the same two element centres as before
+    assert np.array_equal(new.pos[new.contacts], old.pos[old.contacts])
+    assert np.array_equal(new.anchor_xi[: old.n_mobile], old.anchor_xi)
+
+
 def test_the_prepared_pile_carries_its_springs():
     pk, _contact = _sheared_pile()
     s = pk.state

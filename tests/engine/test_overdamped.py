@@ -21,6 +21,7 @@ from scenes import DIA, DIMER, MONOMER, R_G, grains, upright_column
 from test_protocols import _pocket_packing
 
 from engine import (
+    ParameterError,
     Box,
     ContactParams,
     DetectorSettings,
@@ -174,7 +175,8 @@ def test_flowing_pile_just_below_the_limit_stays_stable(aspect):
 )
 def test_contact_laws_the_overdamped_solve_cannot_use_are_refused(kw, key):
     st = grains([MONOMER], [[0.0, 0.0]])
-    with pytest.raises(ValueError, match=rf"{key} = .*allowed"):
+    with pytest.raises(ParameterError, match=rf"RunParams.dynamics = 'overdamped'; allowed: "
+                                             rf"'inertial' with {key} = "):
         Simulation(st, ContactParams(**kw), RunParams(dynamics="overdamped"))
 
 

@@ -102,6 +102,7 @@ ADDED_SINCE = (  # parameters added after 441300c, as payload paths
     "settings.rest.prep_dt_fraction", "settings.detector.kind",
     "settings.detector.surface_displacement", "settings.detector.surface_length",
     "settings.detector.wall_margin", "settings.detector.record_all",
+    "contact.mu", "contact.k_t_ratio", "contact.gamma_t", "contact.rolling",
 )
 
 
