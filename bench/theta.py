@@ -18,8 +18,16 @@ keyed by shape, preparation, size and seed); each finished pile is appended to
 CPU times stay per tilt, but the machine must be otherwise idle for them to mean anything
 (the load average is recorded at the start and the end).
 
+Other contact laws: ``--contact KEY=VALUE`` (repeatable) sets a field of ``engine.ContactParams``
+for the preparation, both tilts and the checks, e.g. static friction (``--contact mu=0.3``,
+``--contact plate_friction=stick --contact mu_p=0.2``: the frictional aqs against the damped
+dynamics to true rest, which sticking contacts allow); its piles are cached apart (a folder of
+the cache named by the settings). ``--detector surface`` reads Θs with the surface detector
+(the studies' default) instead of the reference 'fraction' one.
+
 Usage: ``repose bench theta [--seeds 5] [--shapes 1,2,3] [--preparations lattice,drop]
-[--n-elements 705] [--jobs 1] [--cache DIR] [--json] [--out FILE]``.
+[--n-elements 705] [--jobs 1] [--cache DIR] [--contact KEY=VALUE ...] [--detector KIND]
+[--json] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -57,7 +65,22 @@ SHAPE_NAMES = {1: "monomer", 2: "dimer", 3: "trimer"}
 CHECK_TIME = 4000.0
 
 
-def _packing(n: int, method: str, n_elements: int, seed: int, cache: Path) -> Any:
+def _contact(contact: dict[str, Any]) -> Any:
+    from engine import ContactParams
+
+    return ContactParams(**contact)
+
+
+def _tilt_detector(kind: str) -> Any:
+    """The detector of both tilts: the reference ('fraction') or the surface one (its
+    defaults), each stopping the tilt at its answer."""
+    from engine import DetectorSettings
+
+    return reference_detector() if kind == "fraction" else DetectorSettings(record_all=False)
+
+
+def _packing(n: int, method: str, n_elements: int, seed: int, cache: Path,
+             contact: dict[str, Any] | None = None) -> Any:
     """The prepared pile (from the cache, or prepared now and cached), and its CPU cost [s]."""
     from engine import Box, Packing, PrepareSettings, linear_nmer, prepare
 
@@ -68,8 +91,8 @@ def _packing(n: int, method: str, n_elements: int, seed: int, cache: Path) -> An
         return Packing.from_arrays(data["arrays"]), data["cpu"]
     with cpu_timer() as t:
         settings = PrepareSettings(method=cast("Method", method), n_elements=n_elements)
-        pk = prepare(Box(width=20.0, height=36.0), linear_nmer(n, DIAMETER), settings=settings,
-                     seed=seed)
+        pk = prepare(Box(width=20.0, height=36.0), linear_nmer(n, DIAMETER),
+                     _contact(contact or {}), settings=settings, seed=seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as f:
@@ -93,16 +116,17 @@ def _history(result: Any) -> dict[str, list[float]]:
             for f in dataclasses.fields(result) if f.name.startswith("history_")}
 
 
-def dynamics_until_fired(before: Any, theta: float, duration: float) -> float:
+def dynamics_until_fired(before: Any, theta: float, duration: float,
+                         contact_kw: dict[str, Any] | None = None) -> float:
     """Damped dynamics (the model's, RunParams defaults) of ``before`` held at ``theta``
     [degree]: the time [time] at which the reference detector fires on the displacement from
     ``before``, or NaN when it has not within ``duration`` [time] (checked every 5 time
     units, as the reference protocol checks)."""
-    from engine import AvalancheDetector, ContactParams, RunParams, Simulation
+    from engine import AvalancheDetector, RunParams, Simulation
 
     state = before.copy()
     state.gravity_angle = math.radians(theta)
-    contact, run = ContactParams(), RunParams()
+    contact, run = _contact(contact_kw or {}), RunParams()
     sim = Simulation(state, contact, run)
     det = AvalancheDetector(reference_detector(), contact.radius, state.n_mobile)
     ref = state.pos[: state.n_mobile].copy()
@@ -114,20 +138,14 @@ def dynamics_until_fired(before: Any, theta: float, duration: float) -> float:
     return math.nan
 
 
-def minimised_moves(before: Any, theta: float) -> int:
+def minimised_moves(before: Any, theta: float, contact_kw: dict[str, Any] | None = None) -> int:
     """Elements displaced beyond the detector's threshold when ``before`` is minimised at
     ``theta`` [degree] (is a state the reference protocol held a minimum?)."""
-    from engine import (
-        AvalancheDetector,
-        ContactParams,
-        RunParams,
-        Simulation,
-        minimize,
-    )
+    from engine import AvalancheDetector, RunParams, Simulation, minimize
 
     state = before.copy()
     state.gravity_angle = math.radians(theta)
-    contact = ContactParams()
+    contact = _contact(contact_kw or {})
     sim = Simulation(state, contact, RunParams())
     ref = state.pos[: state.n_mobile].copy()
     minimize(sim)
@@ -137,19 +155,15 @@ def minimised_moves(before: Any, theta: float) -> int:
 
 
 def one_pile(n: int, method: str, n_elements: int, seed: int, cache: str,
-             check_time: float) -> dict[str, Any]:
+             check_time: float, contact_kw: dict[str, Any] | None = None,
+             detector: str = "fraction") -> dict[str, Any]:
     """Prepare (or load) one pile and tilt it by both protocols; the pile's record. Where the
     two disagree, the checks that say which is right (module docstring)."""
-    from engine import (
-        AvalancheDetector,
-        ContactParams,
-        RunParams,
-        TiltSettings,
-        tilt_run,
-    )
+    from engine import AvalancheDetector, RunParams, TiltSettings, tilt_run
 
-    pk, prep_cpu = _packing(n, method, n_elements, seed, Path(cache))
-    contact, run = ContactParams(), RunParams()
+    pk, prep_cpu = _packing(n, method, n_elements, seed, Path(cache), contact_kw)
+    contact, run = _contact(contact_kw or {}), RunParams()
+    det = _tilt_detector(detector)
     rec: dict[str, Any] = {"shape": SHAPE_NAMES.get(n, str(n)), "aspect": n,
                            "preparation": method, "seed": seed,
                            "n_mobile": int(pk.state.n_mobile), "prep_cpu_s": prep_cpu,
@@ -157,8 +171,8 @@ def one_pile(n: int, method: str, n_elements: int, seed: int, cache: str,
                                reference_detector(), contact.radius, pk.state.n_mobile).need}
     states = {}
     for label, settings in (("reference", TiltSettings(mode="steps", step=REFERENCE_STEP,
-                                                       detector=reference_detector())),
-                            ("aqs", TiltSettings(mode="aqs", detector=reference_detector()))):
+                                                       detector=det)),
+                            ("aqs", TiltSettings(mode="aqs", detector=det))):
         with cpu_timer() as t:
             res, states[label] = tilt_run(pk, contact, run, settings)
         rec[label] = {"cpu_s": t["cpu"], "wall_s": t["wall"], **_scalars(res),
@@ -173,11 +187,12 @@ def one_pile(n: int, method: str, n_elements: int, seed: int, cache: str,
             "duration": check_time,
             # is the aqs bracket a property of the pile's dynamics, not of the minimiser?
             "aqs_stable_dynamics_fires_at": dynamics_until_fired(
-                before_aqs, a["theta_stable"], check_time),
+                before_aqs, a["theta_stable"], check_time, contact_kw),
             "aqs_fail_dynamics_fires_at": dynamics_until_fired(
-                before_aqs, a["theta_fail"], check_time),
+                before_aqs, a["theta_fail"], check_time, contact_kw),
             # was the last state the reference held a minimum at its angle?
-            "reference_held_minimised_moves": minimised_moves(before_ref, r["theta_stable"])
+            "reference_held_minimised_moves": minimised_moves(before_ref, r["theta_stable"],
+                                                              contact_kw)
             if math.isfinite(r["theta_stable"]) else -1,
         }
     return rec
@@ -236,9 +251,23 @@ def summarise(piles: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def settings_tag(contact: dict[str, Any], detector: str) -> str:
+    """The cache folder of a contact law and detector ('' for the reference ones)."""
+    parts = [f"{k}={contact[k]}" for k in sorted(contact)]
+    if detector != "fraction":
+        parts.append(f"detector={detector}")
+    return ",".join(parts)
+
+
 def bench_theta(seeds: int, shapes: list[int], preparations: list[str], n_elements: int,
-                jobs: int, cache: Path, check_time: float = CHECK_TIME) -> dict[str, Any]:
+                jobs: int, cache: Path, check_time: float = CHECK_TIME,
+                contact: dict[str, Any] | None = None,
+                detector: str = "fraction") -> dict[str, Any]:
     """Run (or resume) every pile; the figures and the per-pile records."""
+    contact = contact or {}
+    tag = settings_tag(contact, detector)
+    if tag:
+        cache = cache / tag
     cache.mkdir(parents=True, exist_ok=True)
     journal = cache / "results.jsonl"
     done: dict[tuple[str, str, int, int], dict[str, Any]] = {}
@@ -264,18 +293,20 @@ def bench_theta(seeds: int, shapes: list[int], preparations: list[str], n_elemen
 
     if jobs > 1 and todo:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            futs = [ex.submit(one_pile, n, m, n_elements, s, str(cache), check_time)
+            futs = [ex.submit(one_pile, n, m, n_elements, s, str(cache), check_time, contact,
+                              detector)
                     for n, m, s in todo]
             for fut in futs:
                 record(fut.result())
     else:
         for n, m, s in todo:
-            record(one_pile(n, m, n_elements, s, str(cache), check_time))
+            record(one_pile(n, m, n_elements, s, str(cache), check_time, contact, detector))
     piles = [done[(SHAPE_NAMES.get(n, str(n)), m, s, n_elements)]
              for n in shapes for m in preparations for s in range(seeds)]
     load_end = list(os.getloadavg())
     return {"provenance": prov, "load_average_end_1_5_15": load_end,
             "n_elements": n_elements, "seeds": seeds, "reference_step_deg": REFERENCE_STEP,
+            "contact": contact, "detector": detector,
             **summarise(piles), "per_pile": piles}
 
 
@@ -312,6 +343,34 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def parse_contact(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` items as ContactParams fields: numbers, true/false, or names."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"repose bench theta: --contact {item!r}; allowed: KEY=VALUE")
+        low = value.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+            continue
+        try:
+            out[key] = float(value)
+        except ValueError:
+            out[key] = value
+    try:
+        _contact(out)
+    except TypeError:
+        from engine import ContactParams
+
+        names = ", ".join(f.name for f in dataclasses.fields(ContactParams))
+        raise SystemExit(f"repose bench theta: --contact {items}; allowed keys: {names}"
+                         ) from None
+    except ValueError as e:  # ParameterError: the field, its value and what is allowed
+        raise SystemExit(f"repose bench theta: --contact: {e}") from None
+    return out
+
+
 HELP = "Theta_s by aqs against the dynamic reference, on the same piles"
 
 
@@ -325,6 +384,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check-time", type=float, default=CHECK_TIME,
                    help=f"dynamics of a disagreement's checks [time] ({CHECK_TIME:g}; 0: none)")
     p.add_argument("--cache", default="runs/bench_theta", help="prepared piles and the journal")
+    p.add_argument("--contact", action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of engine.ContactParams (repeatable), e.g. mu=0.3")
+    p.add_argument("--detector", choices=("fraction", "surface"), default="fraction",
+                   help="the detector of both tilts (fraction: the reference)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
 
@@ -333,9 +396,12 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench theta``."""
     shapes = [int(s) for s in args.shapes.split(",") if s]
     preps = [s for s in args.preparations.split(",") if s]
+    contact = parse_contact(args.contact)
     res = jsonable(bench_theta(args.seeds, shapes, preps, args.n_elements, args.jobs,
-                               Path(args.cache), args.check_time))
+                               Path(args.cache), args.check_time, contact, args.detector))
     res["command"] = (f"repose bench theta --seeds {args.seeds} --shapes {args.shapes} "
                       f"--preparations {args.preparations} --n-elements {args.n_elements} "
-                      f"--jobs {args.jobs} --check-time {args.check_time:g}")
+                      f"--jobs {args.jobs} --check-time {args.check_time:g}"
+                      + "".join(f" --contact {c}" for c in args.contact)
+                      + f" --detector {args.detector}")
     return emit(res, args.out, args.json, format_report)
