@@ -98,3 +98,18 @@ if [ -f runs/mixed.nc ]; then  # at 705 elements (issue 12)
     repose ordering runs/mixed.nc --var theta_fraction --axis shape; } > $R/mixed_ordering.txt
   repose reference runs/mixed.nc --axis shape --key aspect > $R/mixed_reference.txt
 fi
+for f in friction_contacts friction_plates; do  # static friction (issue 19)
+  if [ -f runs/$f.nc ]; then
+    x=$([ $f = friction_contacts ] && echo mu || echo mu_p)
+    cp runs/$f.nc $R/$f.nc
+    repose query runs/$f.nc --mean-over seed theta_s p_d_bulk > $R/$f.txt
+    repose ordering runs/$f.nc --var theta_s --axis aspect > $R/${f}_ordering.txt
+    repose reference runs/$f.nc --axis aspect > $R/${f}_reference.txt
+    repose robustness runs/$f.nc --var theta_s > $R/${f}_robustness.txt
+    for p in lattice drop; do
+      repose plot line runs/$f.nc --x $x --hue aspect --where preparation=$p -o $R/${f}_${p}.png
+    done
+    repose plot phase runs/$f.nc --x $x --y aspect --where preparation=lattice -o $R/${f}_phase_lattice.png
+    repose plot phase runs/$f.nc --x $x --y aspect --where preparation=drop -o $R/${f}_phase_drop.png
+  fi
+done

@@ -194,7 +194,9 @@ def against_axis(
     """``var`` against one axis: seed mean with ± std error bars, one line per ``hue`` value.
 
     A categorical ``x`` (strings) is drawn at equally spaced positions. ``reference`` (x value ->
-    value, e.g. the paper's Table I) is drawn as black stars. Returns the Axes.
+    value, e.g. the paper's Table I) is drawn as black stars; when its keys are ``hue`` values
+    instead (the paper's value per aspect, against a friction axis), each as a star-marked
+    dashed line across the plot in its line's colour. Returns the Axes.
     """
     plt = _pyplot()
     # a member of a zipped axis (e.g. n_elements of a 'size' axis): drawn along that axis, in
@@ -214,8 +216,14 @@ def against_axis(
         enumerate(np.asarray(mean[hue].values).tolist())]
     f = display_factor(var)
     for h, m, s in groups:
-        ax.errorbar(pos, f * np.asarray(m.values, float), yerr=f * np.asarray(s.values, float),
-                    marker="o", capsize=3, label=None if h is None else f"{hue} = {h}")
+        line = ax.errorbar(pos, f * np.asarray(m.values, float),
+                           yerr=f * np.asarray(s.values, float), marker="o", capsize=3,
+                           label=None if h is None else f"{hue} = {h}")
+        if reference and h is not None and h in reference and not any(
+                v in reference for v in xv.tolist()):
+            ax.plot([pos.min(), pos.max()], [f * reference[h]] * 2, "--", marker="*",
+                    markersize=10, color=line[0].get_color(), alpha=0.8,
+                    label=f"{reference_label}, {hue} = {h}")
     if reference:
         ref = [(p, reference[v]) for p, v in zip(pos, xv.tolist(), strict=True)
                if v in reference]

@@ -64,6 +64,19 @@ def test_reference_values_are_stars_at_their_x(ds):
     assert "paper" in [t.get_text() for t in ax.get_legend().get_texts()]
 
 
+def test_reference_values_of_the_hue_are_lines_across(ds):
+    """Keyed by the hue (the paper's value per aspect, against a friction axis): one dashed
+    line per hue level in its line's colour, across the drawn x range."""
+    ax = plots.against_axis(ds, "k_g", hue="preparation", reference={"lattice": 40.0})
+    refs = [ln for ln in ax.lines if ln.get_label() == "paper, preparation = lattice"]
+    assert len(refs) == 1
+    np.testing.assert_allclose(refs[0].get_xdata(), [10.0, 40.0])
+    np.testing.assert_allclose(refs[0].get_ydata(), [40.0, 40.0])
+    data = [c.lines[0] for c in ax.containers][1]  # lattice's errorbar line
+    assert refs[0].get_color() == data.get_color()
+    assert not [ln for ln in ax.lines if ln.get_label() == "paper"]
+
+
 def test_plot_errors(ds, tmp_path):
     with pytest.raises(plots.PlotError, match="axes preparation are neither drawn nor averaged"):
         plots.against_axis(ds, "k_g")
