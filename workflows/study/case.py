@@ -236,6 +236,11 @@ def check_spec(o: CaseSpec) -> None:
         ) from e
     except engine.ParameterError as e:  # the run against the contact law (check_dynamics)
         raise KeyRefused(f"model.{e.name}", e.allowed_text) from e
+    if (o.contact.friction and o.prepare.method == "drop"
+            and o.prepare.prep_integrator == "verlet"):
+        raise KeyRefused("scene.prep_integrator",
+                         "'euler' or 'model' with static friction (mu > 0 or stick plates; the "
+                         "frictional kernels integrate by semi-implicit Euler)")
     if isinstance(o.settings, engine.TiltSettings):
         try:
             engine.check_quasi_static(o.settings, o.contact)

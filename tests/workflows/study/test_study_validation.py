@@ -163,6 +163,21 @@ def test_overdamped_dynamics_has_its_own_limit_and_refuses_coulomb_plates():
         's.toml: model.dynamics = "brownian" — allowed: one of "inertial", "overdamped"')
 
 
+def test_static_friction_needs_the_euler_dynamics():
+    msg = one(BASE + '[model]\nmu = 0.3\nintegrator = "verlet"\ndt = 0.005\n')
+    assert msg.startswith('s.toml: model.integrator = "verlet" — allowed: \'euler\' with static '
+                          "friction")
+    msg = one(BASE + '[model]\nplate_friction = "stick"\nmu_p = 0.2\ndynamics = "overdamped"\n')
+    assert msg.startswith('s.toml: model.dynamics = "overdamped" — allowed: \'inertial\' with '
+                          "static friction")
+    drop_verlet = ('scene.preparation="drop"', 'scene.prep_integrator="verlet"')
+    msg = one(BASE + '[model]\nmu = 0.3\n', drop_verlet)
+    assert msg.startswith('s.toml: scene.prep_integrator = "verlet" — allowed: \'euler\' or '
+                          "'model' with static friction")
+    # the frictionless model takes them all
+    assert loads_study(BASE + '[model]\nmu = 0.0\n', file="s.toml", overrides=drop_verlet).cases
+
+
 def test_step_beyond_the_limit_for_some_cases_of_the_grid():
     msg = one(BASE + "[model]\ndt = 0.05\n[grid]\nk_g = [20.0, 200.0]\nseed = 3\n")
     assert msg.startswith("s.toml: model.dt = 0.05 — allowed: dt < 0.045")
