@@ -362,7 +362,7 @@ def test_history_follows_the_grains_through_spatial_sorting():
 def test_half_and_full_lists_and_threads_give_the_same_bits(tmp_path):
     """The frictional pass visits each pair once, in the same order for a half and a full list,
     serially: Newton-3, full-list and parallel modes, with 1 or 2 threads, give the same bits."""
-    pk, contact = _sheared_pile()
+    pk, _contact = _sheared_pile()
     path = tmp_path / "pile.npz"
     np.savez(path, **{k: v for k, v in pk.state.to_arrays().items()})
     script = tmp_path / "run.py"

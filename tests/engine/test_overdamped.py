@@ -21,10 +21,10 @@ from scenes import DIA, DIMER, MONOMER, R_G, grains, upright_column
 from test_protocols import _pocket_packing
 
 from engine import (
-    ParameterError,
     Box,
     ContactParams,
     DetectorSettings,
+    ParameterError,
     PrepareSettings,
     RunParams,
     Simulation,

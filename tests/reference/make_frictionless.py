@@ -13,8 +13,7 @@ import sys
 
 import numpy as np
 
-from engine import (Box, ContactParams, PrepareSettings, RunParams, Simulation, linear_nmer,
-                    prepare)
+from engine import Box, ContactParams, PrepareSettings, RunParams, Simulation, linear_nmer, prepare
 
 
 def piles() -> dict[str, np.ndarray]:
