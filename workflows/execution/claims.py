@@ -16,11 +16,17 @@ Why an OS lock rather than a lock *file* whose presence means "taken": the kerne
 claim; the ``.lock`` file it leaves behind is an empty file that the next run simply locks again.
 Lock files are never deleted (deleting a file another process is about to lock would let two
 processes hold "the" lock on two different inodes).
+
+A claimed task checks first that its store is still there (``errors.StoreGone`` otherwise:
+the store moved or deleted during the run; filelock would quietly make the lock's folders
+again, and the case would land in a new store at the old place). Every record it writes says
+whose failure it is (``Record.failure``): the task records only the case's own outcome.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -29,15 +35,15 @@ from filelock import FileLock
 from ..study import identity
 from ..study.case import CaseSpec
 from . import packings
-from .records import Record
-from .store import CorruptRecord, Store
+from .errors import StoreGone, WriteFailed
+from .records import Record, failure_kind
+from .store import LOCKS_DIR, CorruptRecord, Store
 from .tasks import run_case, run_stage
-
-LOCKS_DIR = "locks"
 
 
 def lock_path(store_root: str | Path, key: str) -> Path:
-    """The lock file of a case or stage id in a store."""
+    """The lock file of a case or stage id in a store (``claimed`` checks first that the
+    store is there: this makes the folders)."""
     d = Path(store_root) / LOCKS_DIR
     d.mkdir(parents=True, exist_ok=True)
     return d / f"{key}.lock"
@@ -48,12 +54,35 @@ def claim(store_root: str | Path, key: str) -> FileLock:
     return FileLock(lock_path(store_root, key), timeout=-1)
 
 
+@contextmanager
+def claimed(store_root: str | Path, key: str) -> Iterator[None]:
+    """Hold the claim on one case or stage of a store for the ``with`` block.
+
+    Raises:
+        StoreGone: the store's folder is not there (any more).
+        WriteFailed: the lock file cannot be made or locked (a read-only store).
+    """
+    cases = Path(store_root) / "cases"
+    if not cases.is_dir():
+        raise StoreGone(Path(store_root), f"{cases} is missing")
+    try:
+        lock = claim(store_root, key)
+        lock.acquire()
+    except OSError as e:
+        raise WriteFailed(e.errno, e.strerror or str(e),
+                          str(e.filename or Path(store_root) / LOCKS_DIR)) from e
+    try:
+        yield
+    finally:
+        lock.release()
+
+
 def _reusable(rec: Record, redo: str) -> bool:
     """Whether a stored record makes computing the case again unnecessary.
 
     ``redo`` is 'none' (resume: any record), 'failed' (``--retry-failed``: an ok record, which
     another run's retry may have written) or 'all' (``--no-resume``: none)."""
-    if redo == "all":
+    if redo == "all" or not rec.is_result():  # a legacy record of a lost task: run it
         return False
     return redo == "none" or rec.status == "ok"
 
@@ -73,8 +102,8 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
     Returns:
         (the record, True when it was another run's record, reused).
     """
-    store = Store(store_root, clean=False)
-    with claim(store_root, case_id):
+    store = Store(store_root, clean=False, create=False)
+    with claimed(store_root, case_id):
         try:
             old = store.get(case_id)
         except CorruptRecord:  # damaged on disk: kept aside for a look, computed again
@@ -87,6 +116,7 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
         if old is not None and _reusable(old, redo):
             return old, True
         rec = run_case(spec, case_id, stage)
+        rec.failure = failure_kind(rec.status, rec.reason)  # the case's own: run_case's
         rec.point = dict(point)
         rec.params = dict(params)
         rec.code = identity.code_version()
@@ -103,7 +133,7 @@ def run_stage_claimed(store_root: str, spec: CaseSpec, stage_id: str) -> tuple[R
         (the stage record, True when it was another run's packing, loaded).
     """
     path = packings.packing_path(Path(store_root) / "packings", stage_id)
-    with claim(store_root, stage_id):
+    with claimed(store_root, stage_id):
         if path.exists():
             try:
                 return packings.load_packing(path), True

@@ -31,6 +31,17 @@ A store write that fails (``errors.WriteFailed``: full disk, quota) stops the ru
 archive of what the store holds is still written if it can be, and ``errors.RunStopped`` says
 what was written and where.
 
+Infrastructure is never a case's failure: the worker's task records only the case's own
+outcome (``claims``), and nothing the run sees go wrong around a task is recorded. A lost
+scheduler or scheduler connection, or a task the scheduler cancelled (``errors.ClusterLost``),
+stops the run at once (distributed has already cancelled every future of the client: there is
+nothing to wait for); a case whose every worker died (``KilledWorker``) or whose task was lost
+otherwise is left unrecorded while the rest of the study runs, and the run ends with
+``errors.CasesLost``. Either way the archive of what the store holds is written, the exit is
+non-zero, and the next plain run computes the cases left. A store moved or deleted while the run
+runs (``errors.StoreGone``: a task found it missing, or records the run had are gone at the end)
+stops it without writing an archive, which would lack the cases the store held.
+
 Parallelism (style §3.8–3.9): the Numba cache is warmed in this process (``engine.warm_up``)
 before any worker starts, so workers only read it. By default a ``LocalCluster`` with one worker
 process per core (``threads_per_worker=1``, ``NUMBA_NUM_THREADS=OMP_NUM_THREADS=1`` in the
@@ -56,12 +67,20 @@ from typing import IO, Any
 import engine
 
 from ..archive import dataset
-from ..study import identity
 from ..study.grid import Case
 from ..study.loader import Study
 from . import packings, provenance
 from .claims import run_case_claimed, run_stage_claimed, stage_record
-from .errors import Interrupted, RunError, RunStopped, WriteFailed
+from .errors import (
+    CasesLost,
+    ClusterLost,
+    Infrastructure,
+    Interrupted,
+    RunError,
+    RunStopped,
+    StoreGone,
+    WriteFailed,
+)
 from .progress import Progress
 from .records import Record
 from .store import CorruptRecord, Store
@@ -113,6 +132,7 @@ class RunSummary:
     elapsed: float = 0.0
     dashboard: str = ""
     failures: list[str] = field(default_factory=list)
+    lost: list[tuple[str, str]] = field(default_factory=list)  # (case label, why): unrecorded
 
 
 def warm_cache() -> float:
@@ -330,7 +350,11 @@ def run_study(
             is another file (``check_output``), before anything is written.
         Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
             is done was written.
-        RunStopped: a store or archive write failed (full disk); what could be written was.
+        RunStopped: an infrastructure fault stopped the run: a store or archive write failed
+            (full disk, read-only), the store went away (``StoreGone``), the scheduler was
+            lost (``ClusterLost``); what could be written was.
+        CasesLost: the study ran but some cases have no record for reasons outside them (their
+            worker died on every attempt); the archive was written.
     """
     check_workers(workers)
     if not force:
@@ -357,8 +381,13 @@ def run_study(
     # nothing but missing cases
     client = connect(scheduler) if todo and scheduler else None
 
+    had = {c.case_id for c in study.cases} - {c.case_id for c in todo}  # intact at the start
+    if archive_only:
+        had = set(store.records(had))
+
     def finish(rec: Record, case: Case, reused: bool = False) -> None:
         """Count a case done; a worker wrote its record under its claim (``claims``)."""
+        had.add(case.case_id)
         if reused:  # another run on this store computed it while this one waited
             summary.n_reused += 1
             progress.update(rec, case.label())
@@ -382,7 +411,7 @@ def run_study(
             summary.n_stages_prepared += 1
 
     stopped: KeyboardInterrupt | None = None
-    write_error: WriteFailed | None = None
+    fault: Infrastructure | None = None
     try:
         if todo:
             if workers == 0 and not scheduler:
@@ -392,8 +421,8 @@ def run_study(
                           progress, client, redo, worker_retries, run_id)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
-    except WriteFailed as e:  # full disk: every further write fails too; archive what is done
-        write_error = e
+    except (WriteFailed, ClusterLost) as e:  # every further write or task would fail too
+        fault = e
     finally:
         summary.elapsed = time.monotonic() - t_start
         left_out: list[CorruptRecord] = []
@@ -403,25 +432,38 @@ def run_study(
             if bad.path not in said:
                 progress.message(f"damaged record ({bad.why}): {bad.path}; left out of the "
                                  "archive")
-        attrs = provenance.collect(study, started, provenance.now(), command)
-        ds = dataset.build_dataset(study, records, attrs)
+        damaged = {b.path.stem for b in left_out}
+        gone = sorted(had - set(records) - damaged)
+        if gone and not isinstance(fault, StoreGone):
+            fault = StoreGone(store.root, f"{len(gone)} of the {len(had)} records this run "
+                                          "had are no longer in it")
         archive_error: WriteFailed | None = None
-        try:
-            summary.archive = dataset.write_archive(ds, archive_path)
-        except (OSError, RuntimeError) as e:  # netCDF reports a full disk as "HDF error"
-            archive_error = _write_error(Path(archive_path), e)
-            summary.archive = None
-    if write_error is not None or archive_error is not None:
-        cause = write_error if write_error is not None else archive_error
+        summary.archive = None
+        if isinstance(fault, StoreGone):
+            pass  # an archive of what is left would lack the cases the store held
+        else:
+            attrs = provenance.collect(study, started, provenance.now(), command)
+            ds = dataset.build_dataset(study, records, attrs)
+            try:
+                summary.archive = dataset.write_archive(ds, archive_path)
+            except (OSError, RuntimeError) as e:  # netCDF reports a full disk as "HDF error"
+                archive_error = _write_error(Path(archive_path), e)
+    if fault is not None or archive_error is not None:
+        cause = fault if fault is not None else archive_error
         assert cause is not None
+        why = ("not written: it would lack the cases the store held" if isinstance(
+            fault, StoreGone) else "" if archive_error is None or archive_error is cause
+            else archive_error.describe())
         raise RunStopped(cause, store.root, len(records), summary.n_cases, summary.archive,
-                         "" if archive_error is None or archive_error is cause
-                         else archive_error.describe()) from cause
+                         why) from cause
     if stopped is not None:
         assert summary.archive is not None
         raise Interrupted(str(stopped) or "interrupted", summary.archive, store.root,
                           len(records), summary.n_cases
                           ) from stopped
+    if summary.lost:
+        raise CasesLost(summary.lost, summary.archive, store.root, len(records),
+                        summary.n_cases)
     return summary
 
 
@@ -487,11 +529,18 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               redo: str = "none", worker_retries: int = WORKER_RETRIES,
               run_id: str = "") -> None:
     from distributed import as_completed
-    from distributed.scheduler import KilledWorker
 
     warm = warm_cache()
     progress.message(f"numba cache warm ({warm:.1f} s)")
-    client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
+    # the run says what goes wrong itself, in one line (a lost scheduler, a dead worker): the
+    # client's own log lines would repeat it with tracebacks (its reconnection attempts)
+    quiet, level = logging.getLogger("distributed"), logging.getLogger("distributed").level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
+    except BaseException:
+        quiet.setLevel(level)
+        raise
     summary.dashboard = dash
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
@@ -499,6 +548,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
         token = run_id
+        address = scheduler or "of the LocalCluster"
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():
             # a saved packing is loaded by this task too (under the stage's claim): a task's
@@ -516,37 +566,65 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                 futures[f] = ("case", c)
         for fut in as_completed(list(futures)):
             kind, what = futures.pop(fut)
-            if kind == "stage":
-                try:
-                    save_stage(*fut.result())
-                except WriteFailed:
-                    raise
-                except Exception as e:  # the cases of this stage report it
-                    progress.message(f"preparation {what} did not finish: {e!r}")
-                fut.release()
-                continue
-            reused = False
             try:
-                rec, reused = fut.result()
+                result = fut.result()
             except WriteFailed:
                 raise
-            except Exception as e:  # the task was lost: record it, go on
-                if isinstance(e, KilledWorker):
-                    why = (f"worker died: KilledWorker: the worker process running it died "
-                           f"{e.allowed_failures + 1} times (killed, out of memory or a "
-                           "crash; retried each time)")
+            except Exception as e:  # lost around the task: nothing is recorded (docstring)
+                lost = _cluster_lost(e, client, address)
+                if lost is not None:
+                    raise lost from e
+                why = _lost_reason(e)
+                if kind == "stage":  # its cases report it
+                    progress.message(f"preparation {what} not done: {why}")
                 else:
-                    why = f"task error: {type(e).__name__}: {e}"
-                rec = Record(what.case_id, "case", "failed", reason=why,
-                             stage_id=what.stage_id, started=provenance.now(),
-                             finished=provenance.now(), point=dict(what.point),
-                             params=dict(what.params), code=identity.code_version(),
-                             run_id=run_id)
-                # kept only where no run wrote a record (a record another run wrote wins)
-                store.put(rec, replace=False)
+                    summary.lost.append((what.label(), why))
+                    progress.message(f"not computed: {what.label()}: {why}; nothing recorded")
+                fut.release()
+                continue
             fut.release()
-            finish(rec, what, reused)
+            if kind == "stage":
+                save_stage(*result)
+            else:
+                rec, reused = result
+                finish(rec, what, reused)
     finally:
-        client.close()
+        client.close(timeout=CLOSE_TIMEOUT)
         if cluster is not None:
             cluster.close()
+        quiet.setLevel(level)
+
+
+CLOSE_TIMEOUT = 10.0  # [s] to close a client whose scheduler may be gone
+
+
+def _cluster_lost(e: BaseException, client: Any, where: str) -> ClusterLost | None:
+    """The scheduler side of a task's exception, if it is one: the connection to the
+    scheduler lost (the client no longer running, a closed comm) or the task cancelled."""
+    from concurrent.futures import CancelledError
+
+    from distributed.comm.core import CommClosedError
+
+    connected = getattr(client, "status", "running") == "running"
+    text = _first_line(e)
+    if not connected or isinstance(e, CommClosedError) or getattr(
+            e, "reason", "") == "scheduler-connection-lost":
+        return ClusterLost(f"lost the dask scheduler {where} ({text})")
+    if isinstance(e, CancelledError):
+        return ClusterLost(f"the dask scheduler {where} cancelled the run's tasks ({text})")
+    return None
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+
+
+def _lost_reason(e: BaseException) -> str:
+    """Why a task gave no record, in one line (never the case's own failure)."""
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(e, KilledWorker):
+        return (f"the worker process running it died {e.allowed_failures + 1} times "
+                "(KilledWorker: killed, out of memory or a crash; retried each time)")
+    return f"its task was lost ({_first_line(e)})"

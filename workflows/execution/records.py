@@ -3,6 +3,13 @@
 Contract: a ``Record`` is JSON-able through ``to_dict``/``from_dict`` (the packing arrays of a
 stage excepted; ``packings`` stores those); its ``values`` and ``meta`` are the result variables
 with their ``units``, ``long_name`` and ``dims``.
+
+A record holds a case's own outcome only: ok, or the case's own failure ('case': its
+computation raised, e.g. parameters its physics cannot run) or numerical blow-up ('unstable').
+Infrastructure (a lost scheduler or worker, a cancelled task, a failed write) is never recorded;
+stores written before this rule may hold such records ("task error: …", "worker died: …"),
+which are read with ``failure = 'infrastructure'``: never archived as failed, and computed again
+by the next plain run (``is_result``).
 """
 
 from __future__ import annotations
@@ -10,9 +17,25 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
-STATUSES: tuple[str, ...] = ("ok", "failed", "unstable")
+Status = Literal["ok", "failed", "unstable"]
+STATUSES: tuple[str, ...] = get_args(Status)
+# whose outcome a record holds: none (ok), the case's own failure, a numerical blow-up, or (read
+# from an older store only) the loss of the machinery that ran it
+FailureKind = Literal["none", "case", "unstable", "infrastructure"]
+FAILURE_KINDS: tuple[str, ...] = get_args(FailureKind)
+# reasons the executor of earlier versions recorded for a task it lost (never the case's own)
+LEGACY_LOST = ("task error: ", "worker died: ")
+
+
+def failure_kind(status: str, reason: str) -> FailureKind:
+    """The failure kind of a status and reason written without one (an older store)."""
+    if status == "ok":
+        return "none"
+    if status == "unstable":
+        return "unstable"
+    return "infrastructure" if reason.startswith(LEGACY_LOST) else "case"
 
 
 @dataclass
@@ -24,6 +47,9 @@ class Record:
         kind: 'case' or 'stage'.
         status: 'ok', 'failed' or 'unstable'.
         reason: why it is not ok ('' when ok).
+        failure: whose failure it is (``FailureKind``): 'none' when ok, 'case' (the case's
+            own computation failed), 'unstable'; 'infrastructure' only for records of older
+            stores (module docstring).
         values: variable → float, int, str or list of floats (1-D results).
         meta: variable → {'units', 'long_name', 'dims'} attributes.
         host, pid: where it ran; started, finished: ISO times (UTC).
@@ -52,7 +78,13 @@ class Record:
     params: dict[str, Any] = field(default_factory=dict)
     code: str = ""
     run_id: str = ""
+    failure: FailureKind = "none"
     arrays: dict[str, Any] | None = None
+
+    def is_result(self) -> bool:
+        """Whether the record is the case's outcome (ok, its own failure, unstable), not a
+        legacy record of a lost task, which is computed again and never archived."""
+        return self.failure != "infrastructure"
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -62,4 +94,7 @@ class Record:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Record:
         names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        rec = cls(**{k: v for k, v in d.items() if k in names})
+        if rec.failure not in FAILURE_KINDS or (rec.failure == "none") != (rec.status == "ok"):
+            rec.failure = failure_kind(rec.status, rec.reason)
+        return rec

@@ -16,7 +16,11 @@ changed, not JSON) raises ``CorruptRecord`` instead of being read: the run compu
 again (``claims`` moves the damaged file to ``ROOT/corrupt/`` first) and the archive never holds
 it. Records written before checksums existed are read when they parse and name their case.
 A write that fails (full disk, quota) raises ``errors.WriteFailed`` naming the file; its
-temporary file is removed, so no half-written record is ever visible.
+temporary file is removed, so no half-written record is ever visible. Writes never create the
+store's folders (only ``Store(root)`` in the run does): a store moved or deleted while a run
+runs makes the next write fail (``ENOENT``) instead of starting a new store at the old place.
+Records of lost tasks written by older versions (``Record.is_result`` false) are read, but
+``records`` leaves them out, so the archive never shows them and the run computes them again.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from .records import STATUSES, Record
 TMP_SUFFIX = ".tmp"
 CHECKSUM_KEY = "sha256"
 CORRUPT_DIR = "corrupt"
+LOCKS_DIR = "locks"
 
 
 class CorruptRecord(KeyError):
@@ -121,7 +126,6 @@ def write_atomic(path: Path, data: bytes, replace: bool = True) -> bool:
 
 def _write_then_link(path: Path, tmp: Path, data: bytes, replace: bool) -> bool:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
@@ -137,14 +141,15 @@ def _write_then_link(path: Path, tmp: Path, data: bytes, replace: bool) -> bool:
                 if path.exists():
                     return False
                 os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
         return True
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (best effort: some file systems refuse it)."""
     with contextlib.suppress(OSError):
         fd = os.open(directory, os.O_RDONLY)
         try:
@@ -157,17 +162,23 @@ class Store:
     """A directory of finished case records (see the module docstring).
 
     Args:
-        root: the store directory; ``root/cases`` and ``root/packings`` are created.
+        root: the store directory; ``root/cases``, ``root/packings`` and ``root/locks`` are
+            created (unless ``create`` is False).
         clean: remove stray temporary files of dead runs (a run does it when it starts; a
             worker that opens the store for one case does not).
+        create: make the folders; False in workers, so that a store moved or deleted during
+            a run is not made again at its old place (module docstring).
     """
 
-    def __init__(self, root: str | Path, clean: bool = True) -> None:
+    def __init__(self, root: str | Path, clean: bool = True, create: bool = True) -> None:
         self.root = Path(root)
         self.cases_dir = self.root / "cases"
         self.packings_dir = self.root / "packings"
-        self.cases_dir.mkdir(parents=True, exist_ok=True)
-        self.packings_dir.mkdir(parents=True, exist_ok=True)
+        self.locks_dir = self.root / LOCKS_DIR
+        if create:
+            for d in (self.cases_dir, self.packings_dir, self.locks_dir):
+                if not d.is_dir():  # a read-only store that has them all is opened as it is
+                    d.mkdir(parents=True, exist_ok=True)
         if clean:
             self._remove_stray_tmp()
 
@@ -177,7 +188,7 @@ class Store:
                 pid = f.name.rsplit(".", 2)[-2]
                 if pid.isdigit() and _pid_alive(int(pid)) and int(pid) != os.getpid():
                     continue  # another live run is writing it
-                with contextlib.suppress(FileNotFoundError):
+                with contextlib.suppress(OSError):  # gone, or a read-only store: ignored
                     f.unlink()
 
     def path(self, case_id: str) -> Path:
@@ -219,12 +230,15 @@ class Store:
 
     def records(self, case_ids: Iterable[str],
                 corrupt: list[CorruptRecord] | None = None) -> dict[str, Record]:
-        """Stored records of those ids that have an intact one (a damaged record is left out,
-        and appended to ``corrupt`` when given)."""
+        """Stored records of those ids that have an intact one holding the case's outcome (a
+        damaged record is left out, and appended to ``corrupt`` when given; a legacy record
+        of a lost task is left out: ``Record.is_result``)."""
         out = {}
         for cid in case_ids:
             try:
-                out[cid] = self.get(cid)
+                rec = self.get(cid)
+                if rec.is_result():
+                    out[cid] = rec
             except CorruptRecord as e:
                 if corrupt is not None and all(c.path != e.path for c in corrupt):
                     corrupt.append(e)

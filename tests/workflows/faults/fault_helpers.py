@@ -43,3 +43,67 @@ def record_files(store: Path) -> dict[str, tuple[int, int, bytes]]:
         st = p.stat()
         out[p.name] = (st.st_ino, st.st_mtime_ns, p.read_bytes())
     return out
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class DaskCluster:
+    """A real ``dask scheduler`` and one ``dask worker`` (one process, one thread), each in its
+    own session, so a test can kill the scheduler by its pid; ``stop()`` ends both groups."""
+
+    def __init__(self, log_dir: Path) -> None:
+        import subprocess
+        import sys
+        import time
+
+        from study_helpers import REPO, cli_env
+
+        self.address = f"tcp://127.0.0.1:{free_port()}"
+        env = cli_env({"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+        self.logs = {name: open(Path(log_dir) / f"{name}.log", "w")
+                     for name in ("scheduler", "worker")}
+        self.scheduler = subprocess.Popen(
+            [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
+             self.address.rsplit(":", 1)[1], "--no-dashboard"], cwd=REPO, env=env,
+            stdout=self.logs["scheduler"], stderr=subprocess.STDOUT, start_new_session=True)
+        self.worker = subprocess.Popen(
+            [sys.executable, "-m", "dask", "worker", self.address, "--nworkers", "1",
+             "--nthreads", "1", "--no-dashboard", "--death-timeout", "60"], cwd=REPO, env=env,
+            stdout=self.logs["worker"], stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # the worker has registered with the scheduler
+            if "Registered to" in (Path(log_dir) / "worker.log").read_text():
+                return
+            if self.scheduler.poll() is not None or self.worker.poll() is not None:
+                break
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError("the dask scheduler and worker did not start: "
+                           + (Path(log_dir) / "scheduler.log").read_text()[-2000:]
+                           + (Path(log_dir) / "worker.log").read_text()[-2000:])
+
+    def kill_scheduler(self) -> None:
+        import signal
+
+        os.kill(self.scheduler.pid, signal.SIGKILL)
+        self.scheduler.wait(timeout=30)
+
+    def stop(self) -> None:
+        import signal
+
+        for proc in (self.worker, self.scheduler):
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)  # the group this test started
+                except ProcessLookupError:
+                    pass
+                proc.wait(timeout=30)
+        for f in self.logs.values():
+            f.close()

@@ -1,6 +1,8 @@
 """A dask worker process killed (SIGKILL) while it runs a case, on a real LocalCluster: the case
-is retried on a worker again, or recorded 'failed' with the reason once its every attempt killed
-its worker; the study finishes and writes its archive."""
+is retried on a worker again; once its every attempt killed its worker it is left unrecorded
+(a lost worker is never the case's failure, issue 24: it was recorded 'failed'), the rest of the
+study finishes, the archive is written and the run ends with ``CasesLost``; a plain rerun
+computes the case."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from fault_helpers import FAULTS, lock_holders
 from study_helpers import timing_free
 
 from workflows.execution import execute
+from workflows.execution.errors import CasesLost
 from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
@@ -47,7 +50,7 @@ class Killer(threading.Thread):
             time.sleep(0.01)
 
 
-def test_a_killed_worker_is_retried_then_its_case_recorded_failed(tmp_path):
+def test_a_killed_worker_is_retried_then_its_case_left_unrecorded(tmp_path):
     study = load_study(FAULTS, GRID)
     ids = [c.case_id for c in study.cases]
     retried, doomed = ids[0], ids[3]  # different packings: killing one case spares the other
@@ -56,36 +59,36 @@ def test_a_killed_worker_is_retried_then_its_case_recorded_failed(tmp_path):
     log = io.StringIO()
     try:
         # one retry allowed: 'retried' dies once and runs again, 'doomed' dies twice
-        summary = execute.run_study(study, tmp_path / "a.nc", workers=2, worker_retries=1,
-                                    stream=log)
+        with pytest.raises(CasesLost) as lost:
+            execute.run_study(study, tmp_path / "a.nc", workers=2, worker_retries=1,
+                              stream=log)
     finally:
         killer.stop.set()
         killer.join(timeout=10)
     assert len(killer.killed[retried]) == 1 and len(killer.killed[doomed]) == 2, killer.killed
-    assert (summary.n_cases, summary.n_run, summary.n_ok, summary.n_failed) == (4, 4, 3, 1), (
-        summary.failures, ids)
+    label = next(c.label() for c in study.cases if c.case_id == doomed)
+    assert [lb for lb, _why in lost.value.lost] == [label]
+    why = lost.value.lost[0][1]
+    assert why.startswith("the worker process running it died 2 times (KilledWorker"), why
+    message = lost.value.message()
+    assert message.startswith(f"1 case(s) not computed, for reasons outside the case ({why})")
+    assert "nothing was recorded for them" in message and "run the same command again" in message
+    assert "Traceback" not in log.getvalue()
     store = Store(tmp_path / "store")
     rec = store.get(retried)
     assert rec.status == "ok"
     assert rec.pid not in killer.killed[retried]  # computed again by a live worker
-    bad = store.get(doomed)
-    assert bad.status == "failed"
-    assert bad.reason.startswith("worker died: KilledWorker: the worker process running it "
-                                 "died 2 times"), bad.reason
-    assert "Traceback" not in log.getvalue()
+    assert not store.has(doomed)  # was: a 'failed' record, which a plain rerun never ran again
     ds = xr.open_dataset(tmp_path / "a.nc")
-    by_id = {str(i): (str(s), str(r)) for i, s, r in zip(
-        ds.case_id.values.ravel(), ds.status.values.ravel(), ds.status_reason.values.ravel(),
-        strict=True)}
-    assert by_id[doomed] == ("failed", bad.reason)
-    assert sum(s == "ok" for s, _r in by_id.values()) == 3
+    by_id = {str(i): str(s) for i, s in zip(ds.case_id.values.ravel(), ds.status.values.ravel(),
+                                            strict=True)}
+    assert by_id[doomed] == "missing"
+    assert sum(s == "ok" for s in by_id.values()) == 3
 
-    # the retried case and the others give what a run without faults gives
+    # the plain rerun computes the lost case; every case gives what a run without faults gives
+    again = execute.run_study(study, tmp_path / "a.nc", workers=0, stream=None)
+    assert (again.n_reused, again.n_run, again.n_ok) == (3, 1, 1)
     ref = tmp_path / "ref" / "ref.nc"
     execute.run_study(study, ref, workers=0, stream=None)
-    want = timing_free(xr.open_dataset(ref))
-    got = timing_free(ds)
-    ok = got.status == "ok"
-    for var in ("theta_s", "p_d"):
-        xr.testing.assert_identical(got[var].where(ok), want[var].where(ok))
-    assert int(ok.sum()) == 3 and by_id[retried][0] == "ok"
+    xr.testing.assert_identical(timing_free(xr.open_dataset(tmp_path / "a.nc")),
+                                timing_free(xr.open_dataset(ref)))
