@@ -740,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``repose`` console script; returns the exit code."""
     from ..archive.query import QueryError
-    from ..execution.errors import Interrupted, RunError, RunStopped
+    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped
     from ..plots.figures import PlotError
 
     parser = build_parser()
@@ -776,7 +776,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Interrupted as e:  # a run stopped after writing the archive of what is done
         print(e.message(), file=sys.stderr)
         return 130
-    except RunStopped as e:  # a store or archive write failed (full disk): said in one line
+    except (RunStopped, CasesLost) as e:  # infrastructure (a write, the scheduler, workers)
         print(f"repose {args.command}: {e.message()}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as e:

@@ -126,7 +126,8 @@ class RunStopped(RuntimeError):
         else:  # the archive was the write that failed
             arch = "no archive written (an earlier one, if any, is left as it was)"
         if isinstance(self.cause, StoreGone):
-            kept = "no case was recorded as failed"
+            kept = ("the cases finished before are in the store wherever it went, none was "
+                    "recorded as failed")
         else:
             kept = (f"the store {self.store} is intact and keeps the {self.n_stored} of "
                     f"{self.n_cases} cases finished before")

@@ -434,7 +434,9 @@ def run_study(
                                  "archive")
         damaged = {b.path.stem for b in left_out}
         gone = sorted(had - set(records) - damaged)
-        if gone and not isinstance(fault, StoreGone):
+        if not store.cases_dir.is_dir() and not isinstance(fault, StoreGone):
+            fault = StoreGone(store.root, f"{store.cases_dir} is missing")
+        elif gone and not isinstance(fault, StoreGone):
             fault = StoreGone(store.root, f"{len(gone)} of the {len(had)} records this run "
                                           "had are no longer in it")
         archive_error: WriteFailed | None = None
@@ -451,7 +453,7 @@ def run_study(
     if fault is not None or archive_error is not None:
         cause = fault if fault is not None else archive_error
         assert cause is not None
-        why = ("not written: it would lack the cases the store held" if isinstance(
+        why = ("it would lack the cases the store held" if isinstance(
             fault, StoreGone) else "" if archive_error is None or archive_error is cause
             else archive_error.describe())
         raise RunStopped(cause, store.root, len(records), summary.n_cases, summary.archive,
