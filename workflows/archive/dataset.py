@@ -8,20 +8,20 @@ Vector results get their own dimension (``v_x(…, time)``, the ``time`` coordin
 every case sampled the same times); cases that did not run are NaN with status 'missing'.
 Numeric results are float64 (NaN where a case failed), text results are strings. Always present:
 ``status`` ('ok', 'failed', 'unstable', 'missing'), ``status_reason``, ``case_id``,
-``stage_id``. ``write_archive`` writes to a temporary file and renames it, so an archive on
-disk is always complete; ``xr.open_dataset(path)`` reads it with no repose code.
+``stage_id``. ``write_archive`` writes through ``outputs`` (a temporary file renamed), so an
+archive on disk is always complete; ``xr.open_dataset(path)`` reads it with no repose code.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import outputs
 from ..execution.records import Record
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
@@ -255,43 +255,19 @@ def result_variables(ds: Any) -> list[str]:
             != WALL_CLOCK["coverage_content_type"] and ds[v].attrs.get("units") != "s"]
 
 
-def write_archive(ds: Any, path: str | Path) -> Path:
-    """Write the Dataset to ``path`` (netCDF4) via a temporary file and an atomic rename.
+def write_archive(ds: Any, path: str | Path | outputs.Target) -> Path:
+    """Write the Dataset to ``path`` (netCDF4) through the guarded writer (``outputs``: a
+    temporary file, fsync, an atomic rename; a failed write is ``WriteFailed`` naming it).
 
     Numeric variables are deflated (zlib level 4): per-case histories are padded with NaN to the
     longest one, which compresses ~35x (the 144-case convergence archive: 74 MB -> 2 MB);
     strings are left as they are (netCDF has no filters for variable-length data).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale_tmp(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        encoding = {v: {"zlib": True, "complevel": 4, **{
-            k: ds[v].encoding[k] for k in ("_FillValue",) if k in ds[v].encoding
-            and ds[v].dtype.kind in "iu"}} for v in ds.data_vars if ds[v].dtype.kind in "fiub"}
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
-def _remove_stale_tmp(path: Path) -> None:
-    """Remove temporary archives left by killed writers (their pid no longer runs)."""
-    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
-        pid = tmp.name[len(path.name) + 2:-4]
-        if not pid.isdigit():
-            continue
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            tmp.unlink(missing_ok=True)
-        except PermissionError:  # pragma: no cover - someone else's live process
-            continue
+    encoding = {v: {"zlib": True, "complevel": 4, **{
+        k: ds[v].encoding[k] for k in ("_FillValue",) if k in ds[v].encoding
+        and ds[v].dtype.kind in "iu"}} for v in ds.data_vars if ds[v].dtype.kind in "fiub"}
+    return outputs.as_target(path, "archive").write(
+        lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding))
 
 
 class NotAnArchive(ValueError):

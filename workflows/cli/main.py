@@ -60,6 +60,12 @@ def _positive_int(text: str) -> int:
     return _count(text, 1)
 
 
+def _add_force(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--force", action="store_true",
+                   help=f"replace the -o file even when it is not a repose {what} (never an "
+                        "input of the command)")
+
+
 def _add_set(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the study by its dotted key (TOML value, e.g. "
@@ -159,12 +165,28 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _summary_plot(archive: Path | None) -> Path | None:
-    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive.
+def _summary_target(archive: Path, study: Study, force: bool) -> Any:
+    """The summary figure beside ``-o`` (``ARCHIVE.png``), checked before the run: a file
+    there that is not a repose summary figure is not replaced without ``--force``."""
+    from .. import outputs
+
+    png = archive.with_suffix(".png")
+    if png == archive:
+        raise outputs.OutputRefused(f"-o {archive}: its summary figure would be the archive "
+                                    "itself; allowed: an archive name ending .nc")
+    return outputs.check(png, "summary", inputs=[study.file], force=force,
+                         option="the summary figure (beside -o)")
+
+
+def _summary_plot(archive: Path | None, target: Any = None) -> Path | None:
+    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive
+    (``target``: its checked ``outputs.Target``; default: checked now).
 
     Drawn when at most two axes besides the seed remain (x: aspect if varied, else the first
     axis; the other one as line colour); None otherwise.
     """
+    from .. import outputs
+
     if archive is None:
         return None
     from ..archive.dataset import open_archive
@@ -180,7 +202,8 @@ def _summary_plot(archive: Path | None) -> Path | None:
     x = "aspect" if "aspect" in axes else axes[0]
     hue = next((a for a in axes if a != x), None)
     ax = plots.against_axis(ds, x, var, hue=hue)
-    return plots.save(ax, Path(archive).with_suffix(".png"))
+    return plots.save(ax, target if target is not None else outputs.check(
+        Path(archive).with_suffix(".png"), "summary", inputs=[archive]))
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -201,6 +224,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     study = _study(args.study, args.overrides, args.max_cases)
     archive = Path(args.output) if args.output else _default_archive(study)
+    sidecar = _summary_target(archive, study, args.force)
     stream = None if args.quiet else sys.stderr
     summary = run_study(
         study, archive, store_root=args.store, workers=args.workers, scheduler=args.scheduler,
@@ -209,7 +233,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         force=args.force,
     )
     print(f"archive: {summary.archive}")
-    plot = _summary_plot(summary.archive)
+    plot = _summary_plot(summary.archive, sidecar)
     if plot is not None:
         print(f"plot: {plot}")
     print(f"{summary.n_cases} cases: {summary.n_reused} reused, {summary.n_run} run now "
@@ -236,7 +260,17 @@ def _open(args: argparse.Namespace) -> Any:
     return ds
 
 
-def _save_figure(ax: Any, ds: Any, output: str) -> Path:
+def _output(args: argparse.Namespace, kind: str, *inputs: str) -> Any:
+    """The command's ``-o`` checked before any work (``outputs.check``): never one of its
+    inputs, never a file that is not ours of this kind unless ``--force``, in a writable
+    folder."""
+    from .. import outputs
+
+    return outputs.check(args.output, kind, inputs=[args.archive, *inputs],  # type: ignore[arg-type]
+                         force=args.force)
+
+
+def _save_figure(ax: Any, ds: Any, output: Any) -> Path:
     """Save a figure, with the partial-archive note in it when cases are missing."""
     from ..archive.query import missing_note
     from ..plots import figures as plots
@@ -269,6 +303,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from ..archive.query import reduce, select
     from ..plots import figures as plots
 
+    out = _output(args, "figure", *getattr(args, "with_", []))
     full = _open(args)
     ds = select(full, _where(args.where))
     if args.mean_over:
@@ -287,7 +322,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     else:
         ax = plots.against_axis(ds, args.x, args.var, hue=args.hue,
                                 reference=_reference(args.ref, args.paper, args.var))
-    print(_save_figure(ax, full, args.output))
+    print(_save_figure(ax, full, out))
     return 0
 
 
@@ -295,9 +330,10 @@ def cmd_plot_series(args: argparse.Namespace) -> int:
     from ..archive.query import select
     from ..plots import figures as plots
 
+    out = _output(args, "figure")
     ds = select(_open(args), _where(args.where))
     ax = plots.series(ds, args.var, args.axis, args.offset)
-    print(_save_figure(ax, ds, args.output))
+    print(_save_figure(ax, ds, out))
     return 0
 
 
@@ -307,12 +343,14 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
 
     from engine import Packing
 
+    from .. import outputs
     from ..analysis.structure import analyze_structure
     from ..archive.query import QueryError, select
     from ..execution.packings import load_packing, packing_path
     from ..plots.figures import case_text
     from ..plots.pictures import packing_figure
 
+    target = _output(args, "figure")
     ds = select(_open(args), _where(args.where))
     stages = sorted({str(v) for v in np.asarray(ds["stage_id"].values).ravel() if str(v)})
     if len(stages) != 1:
@@ -327,19 +365,21 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
     fig = packing_figure(s.pos, s.grain_of, s.grain_start, result,
                          title=f"{case} — {packing.shape.name}" if case
                          else f"{packing.shape.name}, seed {packing.seed}")
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=150)
-    print(out)
+    print(outputs.save_figure(fig, target))
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
     """A case's pile as extended XYZ (OVITO, ASE) or a LAMMPS dump, recomputed on demand."""
+    from dataclasses import replace
+
     from ..export.frames import case_frames, locate
     from ..export.xyz import write_lammps_dump, write_xyz
 
+    target = _output(args, "export")
     located = locate(args.archive, _where(args.where), args.store)
+    if located.packing_file is not None:  # an input too: never replaced
+        target = replace(target, inputs=(*target.inputs, Path(located.packing_file)))
     if not located.same_code:
         print(f"repose export: note: the archive's case id {located.archived_id[:12]} is not "
               f"this code's {located.case.case_id[:12]} (another code version): the pile is "
@@ -347,7 +387,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     frames = case_frames(located, args.what)
     out = Path(args.output)
     fmt = args.format or ("lammps" if out.suffix in (".dump", ".lammpstrj") else "xyz")
-    (write_lammps_dump if fmt == "lammps" else write_xyz)(out, frames)
+    (write_lammps_dump if fmt == "lammps" else write_xyz)(target, frames)
     source = located.packing_file or "prepared again (no stored packing)"
     print(f"{out}: {len(frames)} frame(s), {frames[0].pos.shape[0] if frames else 0} elements; "
           f"{located.case.label()}; packing: {source}")
@@ -369,6 +409,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from ..plots.motion import avalanche_clip, collapse_clip
 
     writer_for(Path(args.output), args.fps)  # a bad suffix or fps before minutes of work
+    target = _output(args, "movie")
     _open(args)  # says so on stderr when the archive is partial
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("animate", located)
@@ -379,7 +420,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     else:
         clip = avalanche_clip(located, 60 if args.frames is None else args.frames,
                               args.every, args.until_moved, args.max_time)
-    out = write_animation(clip, args.output, fps=args.fps, dpi=args.dpi)
+    out = write_animation(clip, target, fps=args.fps, dpi=args.dpi)
     print(f"{out}: {clip.n_frames} frames at {args.fps:g} fps; {clip.title}; "
           f"{clip.stamps[0]} … {clip.stamps[-1]}")
     return 0
@@ -392,12 +433,13 @@ def cmd_plot_avalanche(args: argparse.Namespace) -> int:
     from ..plots.history import save_figure
     from ..plots.motion import failing_step
 
+    target = _output(args, "figure")
     ds = _open(args)
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("plot avalanche", located)
     fig = avalanche_figure(failing_step(located), float(located.case.spec.contact.radius),
                            located.case.label())
-    print(save_figure(fig, args.output, ds))
+    print(save_figure(fig, target, ds))
     return 0
 
 
@@ -405,8 +447,9 @@ def cmd_plot_history(args: argparse.Namespace) -> int:
     """Fraction displaced, kinetic energy (and the aqs residual) of one case against θ."""
     from ..plots.history import history_figure, one_case, save_figure
 
+    target = _output(args, "figure")
     ds = _open(args)
-    print(save_figure(history_figure(one_case(ds, _where(args.where))), args.output, ds))
+    print(save_figure(history_figure(one_case(ds, _where(args.where))), target, ds))
     return 0
 
 
@@ -552,7 +595,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--retry-failed", action="store_true",
                    help="also re-run cases recorded as failed or unstable")
     r.add_argument("--force", action="store_true",
-                   help="replace the -o file even when it is not an archive of this study")
+                   help="replace the -o file (and the summary figure beside it) even when it "
+                        "is not an archive of this study (not a repose summary figure)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     _add_set(r)
     _add_max_cases(r)
@@ -596,6 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
         k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
                        help="average these axes first (not the seed axis: it is the spread)")
         k.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+        _add_force(k, "figure")
         k.set_defaults(func=cmd_plot)
 
     se = psub.add_parser("series", help="a time series per axis level, offset (paper Fig. 4)")
@@ -605,12 +650,14 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--offset", type=float, default=0.2, help="vertical offset between curves")
     se.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     se.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(se, "figure")
     se.set_defaults(func=cmd_plot_series)
     pk = psub.add_parser("packing", help="positions and Delaunay defects of one case's packing")
     pk.add_argument("archive")
     pk.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     pk.add_argument("--store", help="store directory (default: <archive dir>/store)")
     pk.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(pk, "figure")
     pk.set_defaults(func=cmd_plot_packing)
 
     av = psub.add_parser("avalanche", help="the pile at theta_s coloured by how far each "
@@ -620,6 +667,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="select exactly one tilt case (every axis of the archive)")
     av.add_argument("--store", help="store directory (default: <archive dir>/store)")
     av.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(av, "figure")
     av.set_defaults(func=cmd_plot_avalanche)
     hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
                                          "against the tilt angle, theta_s marked")
@@ -627,6 +675,7 @@ def build_parser() -> argparse.ArgumentParser:
     hi.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
                     help="select exactly one tilt case (every axis of the archive)")
     hi.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(hi, "figure")
     hi.set_defaults(func=cmd_plot_history)
 
     an = sub.add_parser("animate", help="a collapse or a tilt avalanche of one case as mp4 "
@@ -652,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--dpi", type=float, default=100.0, help="resolution (default 100)")
     an.add_argument("--store", help="store directory (default: <archive dir>/store)")
     an.add_argument("-o", "--output", required=True, help="animation file (.mp4 or .gif)")
+    _add_force(an, "movie")
     an.set_defaults(func=cmd_animate)
 
     ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
@@ -667,6 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--format", choices=("xyz", "lammps"),
                     help="default: from the suffix (.dump/.lammpstrj: lammps, else xyz)")
     ex.add_argument("-o", "--output", required=True, help="output file (.xyz, .dump)")
+    _add_force(ex, "export")
     ex.set_defaults(func=cmd_export)
 
     inf = sub.add_parser("info", help="what an archive holds: axes, cases by status, "
@@ -678,8 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("archive")
     rp.add_argument("-o", "--output", default="report.html",
                     help="the page (default report.html)")
-    rp.add_argument("--force", action="store_true",
-                    help="replace the -o file even when it is not a repose report")
+    _add_force(rp, "report")
     rp.set_defaults(func=cmd_report)
     ls = sub.add_parser("ls", help="what a store holds: cases per study and code version, "
                                    "packings, sizes")
@@ -740,8 +790,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``repose`` console script; returns the exit code."""
     from ..archive.query import QueryError
-    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped
+    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped, WriteFailed
     from ..plots.figures import PlotError
+    from .streams import StdoutFailed, run_guarded, silence_stdout, stdout_closed
 
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -751,8 +802,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.command = "query"
     else:
         args = parser.parse_args(argv)
+    if stdout_closed():  # started with standard output closed (repose info A.nc >&-)
+        print(f"repose {args.command}: standard output is closed, so nothing could be "
+              "written; allowed: an open standard output (a terminal, a pipe, > FILE)",
+              file=sys.stderr)
+        return 1
     try:
-        return int(args.func(args) or 0)
+        return run_guarded(args.func, args)
+    except StdoutFailed as e:  # a full device, an I/O error (repose info A.nc > /dev/full)
+        print(f"repose {args.command}: {e.describe()}", file=sys.stderr)
+        silence_stdout()
+        return 1
     except BrokenPipeError:
         # the reader went away (repose query … | head -1): stop quietly; stdout goes to
         # /dev/null so the interpreter's final flush does not raise again
@@ -770,6 +830,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (QueryError, PlotError) as e:
         print(f"repose {args.command}: {e}", file=sys.stderr)
         return 2
+    except WriteFailed as e:  # an output that could not be written (read-only, full, gone)
+        print(f"repose {args.command}: {e.describe()}", file=sys.stderr)
+        return 1
     except FileNotFoundError as e:
         print(f"repose {args.command}: {e}", file=sys.stderr)
         return 2

@@ -66,6 +66,7 @@ from typing import IO, Any
 
 import engine
 
+from .. import outputs
 from ..archive import dataset
 from ..study.grid import Case
 from ..study.loader import Study
@@ -164,34 +165,61 @@ def check_workers(workers: int | None) -> None:
                        "integer >= 1 (LocalCluster worker processes)")
 
 
-def check_output(path: Path, study: Study) -> None:
-    """Refuse to replace a file that exists and is not an archive of this study (same
-    study_name and protocol): ``-o notes.txt`` used to overwrite notes.txt silently.
+def check_paths(study: Study, archive: Path, store_root: Path, store_given: bool,
+                force: bool = False, make: bool = True) -> outputs.Target:
+    """Check the archive and store paths before any work; the archive's ``outputs.Target``.
+
+    The archive: not the study file, not a file of another kind or study unless ``force``, in
+    a folder that can be written (``outputs.check``). The store: not a plain file, neither the
+    archive's path nor a folder holding it or held by it.
 
     Raises:
-        RunError: naming the file and what it is.
+        RunError: naming the option, the path and what is allowed.
     """
-    if not path.exists():
-        return
-    import xarray as xr
+    label = f"--store {store_root}" if store_given else (
+        f"the store {store_root} (the default: beside -o)")
+    a, r = archive.resolve(), store_root.resolve()
+    if a == r:
+        raise RunError(f"{label}: is the archive's path (-o {archive}); allowed: a store "
+                       "folder apart from the archive file")
+    if r in a.parents:
+        raise RunError(f"-o {archive}: is inside the store {store_root}; allowed: an archive "
+                       "outside the store folder")
+    if a in r.parents:
+        raise RunError(f"{label}: is inside the archive's path -o {archive}; allowed: a "
+                       "store folder apart from the archive file")
+    if store_root.exists() and not store_root.is_dir():
+        raise RunError(f"{label}: is a file, not a store folder; allowed: a folder (made if "
+                       "missing)")
+    return outputs.check(archive, "archive", inputs=[study.file], force=force, make=make,
+                         identity=outputs.study_identity(study.name, study.protocol.name,
+                                                         study.file))
 
-    what = None
-    if path.is_dir():
-        what = "a directory"
-    else:
-        try:
-            with xr.open_dataset(path, engine="netcdf4") as ds:
-                name, proto = ds.attrs.get("study_name"), ds.attrs.get("study_protocol")
-        except (OSError, ValueError, RuntimeError, KeyError, IndexError):
-            what = "not a netCDF file"
-        else:
-            if "status" not in ds.variables or name is None:
-                what = "a netCDF file that is not a repose archive"
-            elif (name, proto) != (study.name, study.protocol.name):
-                what = f"the archive of study '{name}' ({proto})"
-    if what is not None:
-        raise RunError(f"-o {path}: exists and is {what}; allowed: a new path, an archive of "
-                       f"study '{study.name}', or --force to replace it")
+
+def open_store(root: Path, label: str) -> Store:
+    """The store of a run: its folders made, or, when it cannot be written (a read-only
+    store), opened as it is for reading (``check_store_writable`` says whether cases can run).
+
+    Raises:
+        RunError: no store there and none can be made.
+    """
+    try:
+        return Store(root)
+    except OSError as e:
+        if not (root / "cases").is_dir():
+            raise RunError(f"{label}: cannot make {e.filename or root}: {e.strerror or e}; "
+                           "allowed: a writable folder") from e
+        return Store(root, create=False)
+
+
+def check_store_writable(store: Store, label: str) -> None:
+    """Refuse, before any case runs, a store its cases cannot be written to (read-only)."""
+    for d in (store.cases_dir, store.packings_dir, store.locks_dir):
+        error = "no such folder" if not d.is_dir() else outputs.writable(d)
+        if error is not None:
+            raise RunError(f"{label}: cannot write in {d}: {error}; cases to run are written "
+                           "there; allowed: a writable store, or --archive-only to archive "
+                           "what it holds")
 
 
 def connect(scheduler: str) -> Any:
@@ -346,8 +374,10 @@ def run_study(
         RunSummary.
 
     Raises:
-        RunError: a bad worker count, an unreachable scheduler, or an ``archive_path`` that
-            is another file (``check_output``), before anything is written.
+        RunError: a bad worker count, an unreachable scheduler, an ``archive_path`` that
+            is another file or cannot be written, a store that cannot be one or cannot be
+            written with cases to run (``check_paths``, ``check_store_writable``), before
+            anything is written.
         Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
             is done was written.
         RunStopped: an infrastructure fault stopped the run: a store or archive write failed
@@ -357,15 +387,18 @@ def run_study(
             worker died on every attempt); the archive was written.
     """
     check_workers(workers)
-    if not force:
-        check_output(Path(archive_path), study)
+    root = Path(store_root) if store_root else default_store(archive_path)
+    label = f"--store {root}" if store_root else f"the store {root} (the default: beside -o)"
+    target = check_paths(study, Path(archive_path), root, bool(store_root), force)
     t_start = time.monotonic()
     started = provenance.now()
-    store = Store(store_root or default_store(archive_path))
+    store = open_store(root, label)
     corrupt: list[CorruptRecord] = []
     todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
     if archive_only:
         todo = []
+    if todo:
+        check_store_writable(store, label)
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)
     progress = Progress(len(todo), stream)
     for bad in corrupt:
@@ -447,9 +480,9 @@ def run_study(
             attrs = provenance.collect(study, started, provenance.now(), command)
             ds = dataset.build_dataset(study, records, attrs)
             try:
-                summary.archive = dataset.write_archive(ds, archive_path)
-            except (OSError, RuntimeError) as e:  # netCDF reports a full disk as "HDF error"
-                archive_error = _write_error(Path(archive_path), e)
+                summary.archive = dataset.write_archive(ds, target)
+            except WriteFailed as e:  # a full disk, a read-only folder, its folder gone
+                archive_error = e
     if fault is not None or archive_error is not None:
         cause = fault if fault is not None else archive_error
         assert cause is not None
@@ -467,28 +500,6 @@ def run_study(
         raise CasesLost(summary.lost, summary.archive, store.root, len(records),
                         summary.n_cases)
     return summary
-
-
-LOW_SPACE = 1 << 20  # [bytes] free below which a failed netCDF write is taken for a full disk
-
-
-def _write_error(path: Path, e: BaseException) -> WriteFailed:
-    """A failed archive write as a ``WriteFailed`` naming the file. netCDF reports a full disk
-    as "NetCDF: HDF error" or even "Permission denied" (HDF5 could not create the file): the
-    free space of the file system tells."""
-    import errno
-    import shutil
-
-    try:
-        free = shutil.disk_usage(path.parent).free
-    except OSError:
-        free = None
-    if free is not None and free < LOW_SPACE:
-        return WriteFailed(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({free} bytes free; "
-                                         f"netCDF: {e})", str(path))
-    if isinstance(e, OSError) and e.errno:
-        return WriteFailed(e.errno, e.strerror or str(e), str(path))
-    return WriteFailed(errno.EIO, f"{type(e).__name__}: {e}", str(path))
 
 
 def _stage_record(store: Store, stage_id: str) -> Record | None:

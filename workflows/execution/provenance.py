@@ -63,6 +63,9 @@ def collect(study: Study, started: str, finished: str, command: str = "") -> dic
         "study_description": study.description,
         "study_protocol": study.protocol.name,
         "study_file": str(study.file),
+        # the study an archive is of (``outputs.study_identity``): a run replaces an archive
+        # only when it is of the same study file
+        "study_path": str(Path(study.file).resolve()),
         "study_text": study.text,
         "study_overrides": "\n".join(study.overrides),
         "code_version": identity.code_version(),

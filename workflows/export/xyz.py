@@ -4,7 +4,9 @@ Extended XYZ (the format ASE and OVITO read): per frame a line with the element 
 comment line of ``key=value`` pairs, then one line per element. The comment line declares the
 columns, ``Properties=species:S:1:pos:R:3:radius:R:1:grain:I:1:velo:R:3:orientation:R:1``
 (name:type:count; S text, R real, I integer), the box as ``Lattice="Lx 0 0 0 Ly 0 0 0 Lz"``
-(three cell vectors, row after row) and ``pbc="F F F"`` (the walls bound the box). The pile is
+(three cell vectors, row after row) and ``pbc="F F F"`` (the walls bound the box), and
+``software="repose export"`` (what marks the file as ours: ``outputs``; ASE keeps it in
+``atoms.info``). The pile is
 2D: z = 0, the third cell vector is one element diameter deep. Species are chemical symbols
 because ASE maps them to atomic numbers: ``C`` for the elements of grains, ``X`` (ASE's dummy
 atom) for the immobile wall elements (grain id -1). Reals are written with 17 significant
@@ -20,6 +22,8 @@ from typing import TextIO
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .. import outputs
 
 GRAIN_SPECIES = "C"
 WALL_SPECIES = "X"
@@ -67,7 +71,7 @@ def write_frame_xyz(f: TextIO, frame: Frame) -> None:
     w, h = frame.box
     depth = 2.0 * frame.radius
     head = [f'Lattice="{_real(w)} 0 0 0 {_real(h)} 0 0 0 {_real(depth)}"',
-            f"Properties={PROPERTIES}", 'pbc="F F F"']
+            f"Properties={PROPERTIES}", 'pbc="F F F"', outputs.EXPORT_MARK]
     head += [f"{k}={_info_value(v)}" for k, v in frame.info.items()]
     f.write(f"{n}\n{' '.join(head)}\n")
     r = _real(frame.radius)
@@ -78,22 +82,27 @@ def write_frame_xyz(f: TextIO, frame: Frame) -> None:
                 f"{_real(frame.vel[i, 1])} 0 {_real(frame.orientation[i])}\n")
 
 
-def write_xyz(path: str | Path, frames: Iterable[Frame]) -> Path:
-    """Write frames to an extended XYZ file (a trajectory when there are several)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="ascii") as f:
-        for fr in frames:
-            write_frame_xyz(f, fr)
-    return path
+def write_xyz(path: str | Path | outputs.Target, frames: Iterable[Frame]) -> Path:
+    """Write frames to an extended XYZ file (a trajectory when there are several), through the
+    guarded writer (``outputs``)."""
+
+    def produce(tmp: Path) -> None:
+        with open(tmp, "w", encoding="ascii") as f:
+            for fr in frames:
+                write_frame_xyz(f, fr)
+
+    return outputs.as_target(path, "export").write(produce)
 
 
-def write_lammps_dump(path: str | Path, frames: Iterable[Frame]) -> Path:
+def write_lammps_dump(path: str | Path | outputs.Target, frames: Iterable[Frame]) -> Path:
     """Write frames as a LAMMPS text dump (``ITEM: ATOMS id type mol x y z radius vx vy vz
     orientation``; type 1 grain element, 2 wall element; mol = grain id + 1, 0 for walls), which
-    OVITO and the LAMMPS tools read; TIMESTEP is the frame number."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    OVITO and the LAMMPS tools read; TIMESTEP is the frame number. Through the guarded writer
+    (``outputs``), which knows the file as ours by that ATOMS header."""
+    return outputs.as_target(path, "export").write(lambda tmp: _dump(tmp, frames))
+
+
+def _dump(path: Path, frames: Iterable[Frame]) -> None:
     with open(path, "w", encoding="ascii") as f:
         for k, fr in enumerate(frames):
             n = fr.pos.shape[0]
@@ -101,10 +110,9 @@ def write_lammps_dump(path: str | Path, frames: Iterable[Frame]) -> Path:
             f.write(f"ITEM: TIMESTEP\n{k}\nITEM: NUMBER OF ATOMS\n{n}\n"
                     f"ITEM: BOX BOUNDS ff ff ff\n0 {_real(w)}\n0 {_real(h)}\n"
                     f"{_real(-fr.radius)} {_real(fr.radius)}\n"
-                    "ITEM: ATOMS id type mol x y z radius vx vy vz orientation\n")
+                    f"{outputs.LAMMPS_HEADER}\n")
             for i in range(n):
                 g = int(fr.grain[i])
                 f.write(f"{i + 1} {1 if g >= 0 else 2} {g + 1} {_real(fr.pos[i, 0])} "
                         f"{_real(fr.pos[i, 1])} 0 {_real(fr.radius)} {_real(fr.vel[i, 0])} "
                         f"{_real(fr.vel[i, 1])} 0 {_real(fr.orientation[i])}\n")
-    return path

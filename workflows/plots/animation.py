@@ -15,6 +15,7 @@ pillow (PillowWriter). One ``grab_frame`` per clip frame, so the file has exactl
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 
 import engine
 
+from .. import outputs
 from .figures import PlotError
 from .motion import Clip, FailingStep
 from .pictures import WALL_COLOR, _finish, grain_bond_segments
@@ -166,33 +168,62 @@ def writer_for(path: Path, fps: float) -> Any:
     if not (math.isfinite(fps) and fps > 0):
         raise PlotError(f"--fps {fps!r}; allowed: a positive number of frames per second")
     if suffix == ".gif":
-        return animation.PillowWriter(fps=cast(Any, fps))  # typed int, any number works
+        return _marked_gif()(fps=cast(Any, fps))  # typed int, any number works
     if not animation.FFMpegWriter.isAvailable():
         raise PlotError(f"-o {path}: mp4 needs ffmpeg, which is not on PATH; install it "
                         "(Debian: apt-get install ffmpeg) or write a .gif")
+    # written under a temporary name (outputs): the container is named, not guessed from it;
+    # the comment marks the movie as ours
     return animation.FFMpegWriter(fps=cast(Any, fps), codec="h264",
-                                  extra_args=["-pix_fmt", "yuv420p"])
+                                  extra_args=["-pix_fmt", "yuv420p", "-f", "mp4"],
+                                  metadata={"comment": outputs.MOVIE_MARK})
 
 
-def write_animation(clip: Clip, path: str | Path, fps: float = 10.0, dpi: float = 100.0) -> Path:
-    """Write ``clip`` as an mp4 or GIF (by the suffix), one file frame per clip frame.
+@functools.cache
+def _marked_gif() -> type:
+    """matplotlib's GIF writer marked as ours (a class made on first use: matplotlib is
+    imported when a command draws)."""
+    from matplotlib import animation
+
+    class MarkedGif(animation.PillowWriter):
+        """matplotlib's GIF writer, with the comment that marks the movie as ours and the
+        format named (the file is written under a temporary name, ``outputs``)."""
+
+        def finish(self) -> None:
+            self._frames[0].save(self.outfile, format="GIF", save_all=True,
+                                 append_images=self._frames[1:],
+                                 duration=int(1000 / self.fps), loop=0,
+                                 comment=outputs.MOVIE_MARK.encode())
+
+    return MarkedGif
+
+
+
+def write_animation(clip: Clip, path: str | Path | outputs.Target, fps: float = 10.0,
+                    dpi: float = 100.0) -> Path:
+    """Write ``clip`` as an mp4 or GIF (by the suffix), one file frame per clip frame, through
+    the guarded writer (``outputs``: marked as ours, written whole or not at all).
 
     Raises:
         PlotError: another suffix, a bad fps, or mp4 without ffmpeg.
+        OutputRefused: a file there that is not a repose movie (without ``--force``).
     """
-    path = Path(path)
-    writer = writer_for(path, fps)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    target = outputs.as_target(path, "movie")
+    writer = writer_for(target.path, fps)
     fig, elements, bonds, stamp = clip_figure(clip, dpi)
     disp = clip.displacement()
-    with writer.saving(fig, str(path), dpi):
-        for k in range(clip.n_frames):
-            elements.set_offsets(clip.pos[k])
-            elements.set_array(disp[k])
-            bonds.set_segments(cast(Any, grain_bond_segments(clip.pos[k], clip.grain_start)))
-            stamp.set_text(clip.stamps[k])
-            writer.grab_frame()
-    return path
+
+    def produce(tmp: Path) -> None:
+        with writer.saving(fig, str(tmp), dpi):
+            for k in range(clip.n_frames):
+                elements.set_offsets(clip.pos[k])
+                elements.set_array(disp[k])
+                bonds.set_segments(cast(Any, grain_bond_segments(clip.pos[k],
+                                                                 clip.grain_start)))
+                stamp.set_text(clip.stamps[k])
+                writer.grab_frame()
+
+    return target.write(produce)
 
 
 def avalanche_figure(fail: FailingStep, radius: float, case: str, dpi: float = 150.0) -> Figure:

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import outputs
+
 FORMATS = (".png", ".pdf")
 
 
@@ -239,21 +241,23 @@ def against_axis(
     return ax
 
 
-def save(ax: Any, path: str | Path) -> Path:
-    """Save the Axes' figure as PNG or PDF (by extension) and close it.
+def save(ax: Any, path: str | Path | outputs.Target) -> Path:
+    """Save the Axes' figure as PNG or PDF (by extension) through the guarded writer
+    (``outputs``: a checked ``Target``, or a path checked now) and close it.
 
     Raises:
         PlotError: another extension.
+        OutputRefused: a file there that is not a repose figure (without ``--force``).
     """
-    path = Path(path)
-    if path.suffix.lower() not in FORMATS:
-        raise PlotError(f"-o {path}: allowed extensions: {', '.join(FORMATS)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    target = outputs.as_target(path, "figure")
+    if target.path.suffix.lower() not in FORMATS:
+        raise PlotError(f"-o {target.path}: allowed extensions: {', '.join(FORMATS)}")
     fig = ax.figure
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    _pyplot().close(fig)
-    return path
+    try:
+        return outputs.save_figure(fig, target)
+    finally:
+        _pyplot().close(fig)
 
 
 def series(

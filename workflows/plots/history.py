@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import outputs
 from ..archive.dataset import base_parameter
 from ..archive.query import QueryError, missing_note, select
 from .figures import FORMATS, PlotError, _label, case_text
@@ -152,20 +153,18 @@ def history_figure(case: Any, title: str | None = None) -> Figure:
     return fig
 
 
-def save_figure(fig: Figure, path: str | Path, archive: Any = None) -> Path:
+def save_figure(fig: Figure, path: str | Path | outputs.Target, archive: Any = None) -> Path:
     """Save ``fig`` as PNG or PDF (by the suffix); the partial-archive note of ``archive``
     (``query.missing_note``), when it has one, becomes the last line of the title.
 
     Raises:
         PlotError: another suffix.
     """
-    path = Path(path)
-    if path.suffix.lower() not in FORMATS:
-        raise PlotError(f"-o {path}: allowed extensions: {', '.join(FORMATS)}")
+    target = outputs.as_target(path, "figure")
+    if target.path.suffix.lower() not in FORMATS:
+        raise PlotError(f"-o {target.path}: allowed extensions: {', '.join(FORMATS)}")
     note = missing_note(archive) if archive is not None else None
     if note:
         sup = fig.get_suptitle()
         fig.suptitle(f"{sup}\n{note}" if sup else note, fontsize=9)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150)
-    return path
+    return outputs.save_figure(fig, target)

@@ -13,7 +13,8 @@ loads anything: no script, no stylesheet or image file, no network. Every text t
 archive is escaped (``html.escape``; the tables through ``DataFrame.to_html``, which escapes).
 
 A page carries ``<meta name="generator" content="repose report">`` (``MARKER``):
-``write_report`` replaces an existing file only when it is such a page, or with ``force``.
+``write_report`` writes through ``outputs``, which replaces an existing file only when it is
+such a page, or with ``force``, and never the archive the page is of.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import base64
 import html
 import io
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,8 +31,9 @@ import numpy as np
 
 from ..archive.query import missing_note, reduce
 from ..archive.summary import PROVENANCE, STATUS_ORDER
+from ..outputs import REPORT_MARK
 
-MARKER = '<meta name="generator" content="repose report">'
+MARKER = REPORT_MARK  # what marks the page as ours (``outputs``)
 TABLE_VARIABLES = ("theta_s", "p_d", "p_d_bulk", "psi6", "slope_deg")
 SEED = "seed"
 MAX_REASONS = 10  # cases not ok listed by their reason
@@ -49,10 +50,6 @@ pre { background: #f6f6f6; border: 1px solid #ddd; padding: 0.6em; white-space: 
 .note { color: #8a4b00; font-weight: bold; }
 img { max-width: 100%; border: 1px solid #ddd; margin: 0.3em 0; }
 """
-
-
-class ReportError(ValueError):
-    """A report that cannot be written (an ``-o`` that is another file)."""
 
 
 def esc(value: Any) -> str:
@@ -297,39 +294,20 @@ def build_report(ds: Any, source: str = "") -> str:
             f"<body><h1>{esc(title)}</h1>{description}{body}</body></html>\n")
 
 
-def is_report(path: Path) -> bool:
-    """True when the file is a page this module wrote (its ``MARKER`` near the start)."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4096)
-    except OSError:
-        return False
-    return MARKER.encode() in head
-
-
 def write_report(archive: str | Path, output: str | Path, force: bool = False) -> Path:
-    """Open the archive, build its page and write it to ``output`` atomically.
+    """Open the archive, build its page and write it to ``output`` through the guarded writer
+    (``outputs``: checked before the page is built, written whole or not at all).
 
     Raises:
         FileNotFoundError: no archive file.
         NotAnArchive: the file is not a repose archive.
-        ReportError: ``output`` exists and is not a report (without ``force``).
+        OutputRefused: ``output`` is the archive, a directory, a file that is not a report
+            (without ``force``), or in a folder that cannot be written.
     """
+    from .. import outputs
     from ..archive.dataset import open_archive
 
-    out = Path(output)
-    if out.is_dir():
-        raise ReportError(f"-o {out}: is a directory; allowed: a file name (report.html)")
-    if out.exists() and not force and not is_report(out):
-        raise ReportError(f"-o {out}: exists and is not a repose report; allowed: a new path, "
-                          "a report written by repose report, or --force to replace it")
+    target = outputs.check(output, "report", inputs=[archive], force=force)
     ds = open_archive(archive)
     text = build_report(ds, str(archive))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out
+    return target.write(lambda tmp: tmp.write_text(text, encoding="utf-8"))

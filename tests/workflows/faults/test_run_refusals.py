@@ -69,5 +69,6 @@ def test_cli_run_refuses_to_overwrite_a_text_file(tmp_path):
     victim.write_text("my notes\n")
     r = repose_cli("run", str(TINY), "-o", str(victim), "--workers", "0", timeout=120)
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert f"-o {victim}: exists and is not a netCDF file" in r.stderr
+    assert f"-o {victim}: exists and is a file that repose did not write, not the archive " \
+           "of study 'tiny'" in r.stderr
     assert victim.read_text() == "my notes\n"

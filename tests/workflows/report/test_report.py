@@ -18,7 +18,8 @@ import pytest
 import xarray as xr
 from study_helpers import REPO, repose_cli
 
-from workflows.report.page import MARKER, ReportError, write_report
+from workflows.outputs import OutputRefused
+from workflows.report.page import MARKER, write_report
 
 TABLE1 = REPO / "results" / "table1.nc"
 HOSTILE = "<script>alert('x')</script> & <b>bold</b>"
@@ -181,13 +182,13 @@ def test_a_file_that_is_not_an_archive_is_refused_in_one_line(tmp_path):
 def test_an_existing_file_that_is_not_a_report_is_kept_unless_forced(tmp_path):
     notes = tmp_path / "notes.html"
     notes.write_text("my notes\n", encoding="utf-8")
-    with pytest.raises(ReportError, match=r"not a repose report.*--force"):
+    with pytest.raises(OutputRefused, match=r"not a repose report.*--force"):
         write_report(TABLE1, notes)
     assert notes.read_text(encoding="utf-8") == "my notes\n"
-    with pytest.raises(ReportError, match="is a directory"):
+    with pytest.raises(OutputRefused, match="is a directory"):
         write_report(TABLE1, tmp_path)
     r = repose_cli("report", str(TABLE1), "-o", str(notes))
-    assert r.returncode == 2 and "not a repose report" in r.stderr
+    assert r.returncode == 1 and "not a repose report" in r.stderr
     assert notes.read_text(encoding="utf-8") == "my notes\n"
 
 
