@@ -131,7 +131,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     store_root = Path(args.store) if args.store else default_store(archive)
     state = StoreState()
     if (store_root / "cases").is_dir():
-        st = Store(store_root, clean=False)
+        st = Store(store_root, clean=False, create=False)
         state = from_store(st, (c.case_id for c in study.cases), stages,
                            lambda s: packing_path(st.packings_dir, s).exists())
     done, calibration = state.done, state.calibration
@@ -162,7 +162,40 @@ def cmd_validate(args: argparse.Namespace) -> int:
               f"{est.n_cases} cases and {est.n_stages} packings to run, calibrated from "
               f"{calibration.n_records} records of the store ({calibration.describe()}){rest}; "
               "start-up (Numba cache, dask workers) not included")
-    return 0
+    problems = _path_problems(study, archive, store_root, bool(args.store),
+                              bool(args.output), est.n_cases > 0)
+    for problem in problems:
+        print(f"repose validate: {problem}", file=sys.stderr)
+    return 1 if problems else 0
+
+
+def _path_problems(study: Study, archive: Path, store_root: Path, store_given: bool,
+                   output_given: bool, cases_to_run: bool) -> list[str]:
+    """What ``repose run`` would refuse about its archive and store paths (``run_study``'s
+    checks), found without making anything."""
+    from ..execution.errors import RunError
+    from ..execution.execute import (
+        check_paths,
+        check_store_folder,
+        check_store_writable,
+        store_label,
+    )
+    from ..execution.store import Store
+
+    problems = []
+    label = store_label(store_root, store_given)
+    checks = [lambda: check_paths(study, archive, store_root, store_given, make=False,
+                                  option="-o" if output_given else "the default -o"),
+              lambda: check_store_folder(store_root, label)]
+    if cases_to_run and (store_root / "cases").is_dir():
+        checks.append(lambda: check_store_writable(
+            Store(store_root, clean=False, create=False), label))
+    for check in checks:
+        try:
+            check()
+        except RunError as e:
+            problems.append(str(e))
+    return problems
 
 
 def _summary_target(archive: Path, study: Study, force: bool) -> Any:
@@ -215,7 +248,7 @@ def _interrupt(signum: int, frame: object) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
-    from ..execution.execute import run_study
+    from ..execution.execute import check_paths, default_store, run_study
 
     # SIGTERM (and SIGINT where a non-interactive shell ignored it) stop the run like Ctrl-C:
     # finished cases stay in the store and the archive of what is done is written
@@ -224,6 +257,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     study = _study(args.study, args.overrides, args.max_cases)
     archive = Path(args.output) if args.output else _default_archive(study)
+    # the archive and store paths first (run_study checks them again), then the figure beside
+    store = Path(args.store) if args.store else default_store(archive)
+    check_paths(study, archive, store, bool(args.store), args.force,
+                option="-o" if args.output else "the default -o")
     sidecar = _summary_target(archive, study, args.force)
     stream = None if args.quiet else sys.stderr
     summary = run_study(

@@ -58,7 +58,7 @@ def stdout_closed() -> bool:
 def run_guarded(func: Callable[[Any], Any], args: Any) -> int:
     """``func(args)`` as an exit code, with standard output guarded (module docstring)."""
     real = sys.stdout
-    sys.stdout = _Guarded(real)  # type: ignore[assignment]
+    sys.stdout = _Guarded(real)
     try:
         code = int(func(args) or 0)
         sys.stdout.flush()

@@ -166,7 +166,7 @@ def check_workers(workers: int | None) -> None:
 
 
 def check_paths(study: Study, archive: Path, store_root: Path, store_given: bool,
-                force: bool = False, make: bool = True) -> outputs.Target:
+                force: bool = False, make: bool = True, option: str = "-o") -> outputs.Target:
     """Check the archive and store paths before any work; the archive's ``outputs.Target``.
 
     The archive: not the study file, not a file of another kind or study unless ``force``, in
@@ -176,8 +176,7 @@ def check_paths(study: Study, archive: Path, store_root: Path, store_given: bool
     Raises:
         RunError: naming the option, the path and what is allowed.
     """
-    label = f"--store {store_root}" if store_given else (
-        f"the store {store_root} (the default: beside -o)")
+    label = store_label(store_root, store_given)
     a, r = archive.resolve(), store_root.resolve()
     if a == r:
         raise RunError(f"{label}: is the archive's path (-o {archive}); allowed: a store "
@@ -192,8 +191,26 @@ def check_paths(study: Study, archive: Path, store_root: Path, store_given: bool
         raise RunError(f"{label}: is a file, not a store folder; allowed: a folder (made if "
                        "missing)")
     return outputs.check(archive, "archive", inputs=[study.file], force=force, make=make,
+                         option=option,
                          identity=outputs.study_identity(study.name, study.protocol.name,
                                                          study.file))
+
+
+def store_label(root: Path, given: bool) -> str:
+    """How messages name the store: the option, or the default."""
+    return f"--store {root}" if given else f"the store {root} (the default: beside -o)"
+
+
+def check_store_folder(root: Path, label: str) -> None:
+    """Refuse a store that does not exist and cannot be made: the nearest folder above it
+    that exists is not writable (``repose validate``, which makes nothing)."""
+    folder = root
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    error = outputs.writable(folder) if folder != root else None
+    if error is not None:
+        raise RunError(f"{label}: cannot be made in {folder}: {error}; allowed: a writable "
+                       "folder")
 
 
 def open_store(root: Path, label: str) -> Store:
@@ -388,7 +405,7 @@ def run_study(
     """
     check_workers(workers)
     root = Path(store_root) if store_root else default_store(archive_path)
-    label = f"--store {root}" if store_root else f"the store {root} (the default: beside -o)"
+    label = store_label(root, bool(store_root))
     target = check_paths(study, Path(archive_path), root, bool(store_root), force)
     t_start = time.monotonic()
     started = provenance.now()

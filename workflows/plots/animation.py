@@ -190,10 +190,10 @@ def _marked_gif() -> type:
         format named (the file is written under a temporary name, ``outputs``)."""
 
         def finish(self) -> None:
-            self._frames[0].save(self.outfile, format="GIF", save_all=True,
-                                 append_images=self._frames[1:],
-                                 duration=int(1000 / self.fps), loop=0,
-                                 comment=outputs.MOVIE_MARK.encode())
+            frames = self._frames  # type: ignore[attr-defined]  # set by PillowWriter.setup
+            frames[0].save(self.outfile, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / self.fps), loop=0,
+                           comment=outputs.MOVIE_MARK.encode())
 
     return MarkedGif
 

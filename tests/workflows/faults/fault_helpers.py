@@ -1,8 +1,11 @@
-"""Helpers of the fault suite: who holds a store's claims (/proc/locks), record snapshots."""
+"""Helpers of the fault suite: who holds a store's claims (/proc/locks), record snapshots, a real
+dask scheduler and worker, read-only folders (for root too)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from study_helpers import DATA
@@ -107,3 +110,37 @@ class DaskCluster:
                 proc.wait(timeout=30)
         for f in self.logs.values():
             f.close()
+
+
+@contextlib.contextmanager
+def read_only(folder: Path) -> Iterator[Path]:
+    """``folder`` made read-only for everyone, root included: bind-mounted read-only onto
+    itself (chmod does not stop root, which the test suite runs as). Skips the test where this
+    process may not mount."""
+    import subprocess
+
+    import pytest
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run(["mount", "--bind", str(folder), str(folder)], capture_output=True,
+                       text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot bind-mount here ({r.stderr.strip()}): no read-only folder for "
+                    "root without it")
+    try:
+        r = subprocess.run(["mount", "-o", "remount,ro,bind", str(folder)], capture_output=True,
+                           text=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot remount read-only here ({r.stderr.strip()})")
+        probe = folder / ".probe"
+        try:
+            probe.touch()
+        except OSError:
+            pass
+        else:
+            probe.unlink()
+            pytest.skip("a read-only bind mount is writable here")
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
