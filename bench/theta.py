@@ -12,11 +12,15 @@ piles:
   the resolution of the reference: its Θs is the first multiple of 0.5° at which it failed);
 - ``max_disagreement_deg`` and the piles that disagree, with both tilt histories, for the write-up.
 
-Piles are prepared once and kept in ``--cache`` (a pickle of ``Packing.to_arrays()`` per pile,
-keyed by shape, preparation, size and seed); each finished pile is appended to
-``results.jsonl`` there, so an interrupted run resumes. ``--jobs 2`` runs piles in two processes:
-CPU times stay per tilt, but the machine must be otherwise idle for them to mean anything
-(the load average is recorded at the start and the end).
+Piles are prepared once and kept in ``--cache`` (a netCDF file of ``Packing.to_arrays()`` per
+pile, the store's packing format: ``workflows.execution.packings``, keyed by shape, preparation,
+size and seed); each finished pile is appended to ``results.jsonl`` there, so an interrupted
+run resumes. Nothing in the cache can run code when it is read (a pickle could: the cache was
+pickles once, and a file planted in the folder, the current directory's ``runs/`` by default,
+ran as the user); a cached file that does not read back as a packing is prepared again.
+``--jobs 2`` runs piles in two processes: CPU times stay per tilt, but the machine must be
+otherwise idle for them to mean anything (the load average is recorded at the start and the
+end).
 
 Usage: ``repose bench theta [--seeds 5] [--shapes 1,2,3] [--preparations lattice,drop]
 [--n-elements 705] [--jobs 1] [--cache DIR] [--json] [--out FILE]``.
@@ -29,7 +33,6 @@ import dataclasses
 import json
 import math
 import os
-import pickle
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -60,21 +63,25 @@ CHECK_TIME = 4000.0
 def _packing(n: int, method: str, n_elements: int, seed: int, cache: Path) -> Any:
     """The prepared pile (from the cache, or prepared now and cached), and its CPU cost [s]."""
     from engine import Box, Packing, PrepareSettings, linear_nmer, prepare
+    from workflows.execution.packings import load_packing, save_packing
+    from workflows.execution.records import Record
 
-    path = cache / "packings" / f"{SHAPE_NAMES.get(n, n)}_{method}_{n_elements}_{seed}.pkl"
+    key = f"{SHAPE_NAMES.get(n, n)}_{method}_{n_elements}_{seed}"
+    path = cache / "packings" / f"{key}.nc"
     if path.exists():
-        with open(path, "rb") as f:
-            data = pickle.load(f)
-        return Packing.from_arrays(data["arrays"]), data["cpu"]
+        try:
+            rec = load_packing(path)
+            return Packing.from_arrays(dict(rec.arrays or {})), float(rec.values["cpu_s"])
+        except (OSError, ValueError, KeyError, TypeError) as e:  # not one of ours: made again
+            log_stderr(f"bench theta: {path} is not a cached pile ({type(e).__name__}); "
+                       "preparing it again")
     with cpu_timer() as t:
         settings = PrepareSettings(method=cast("Method", method), n_elements=n_elements)
         pk = prepare(Box(width=20.0, height=36.0), linear_nmer(n, DIAMETER), settings=settings,
                      seed=seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump({"arrays": pk.to_arrays(), "cpu": t["cpu"]}, f)
-    os.replace(tmp, path)
+    save_packing(path, Record(key, "stage", "ok", values={"cpu_s": t["cpu"]},
+                              arrays=pk.to_arrays()))
     return pk, t["cpu"]
 
 

@@ -33,3 +33,35 @@ def test_agreement_is_within_the_reference_increment_and_a_miss_disagrees():
     g = s["per_group"]["dimer/drop"]
     assert g["piles"] == 5 and g["agree"] == 3
     assert math.isclose(g["theta_s_reference_mean"], 20.0)  # the NaN pile left out
+
+
+class _Payload:
+    """A pickle that runs a shell command when it is loaded (what was planted, issue 24)."""
+
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_planted_pickle_in_the_cache_is_never_run(tmp_path):
+    import pickle
+
+    import numpy as np
+
+    marker = tmp_path / "ran"
+    cache = tmp_path / "cache"
+    (cache / "packings").mkdir(parents=True)
+    evil = pickle.dumps(_Payload(marker))
+    for suffix in (".pkl", ".nc"):  # the cache file's old name and its present one
+        (cache / "packings" / f"monomer_lattice_40_0{suffix}").write_bytes(evil)
+    pk, cpu = bt._packing(1, "lattice", 40, 0, cache)
+    assert not marker.exists(), "the planted pickle ran"
+    assert pk.state.pos.shape[0] > 40 and cpu > 0  # prepared again
+    again, cpu_again = bt._packing(1, "lattice", 40, 0, cache)  # now from the cache (netCDF)
+    assert not marker.exists()
+    assert np.array_equal(again.state.pos, pk.state.pos) and cpu_again == cpu
+    assert (cache / "packings" / "monomer_lattice_40_0.nc").read_bytes()[:4] == b"\x89HDF"
