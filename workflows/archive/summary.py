@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from ..execution.records import STATUSES
+from ..execution.records import STATUSES, Record
 from .query import QueryError, format_frame
 
 STATUS_ORDER = (*STATUSES, "missing")
+# `repose ls`: records of lost tasks that older versions stored as failed (computed again)
+LOST = "lost (to run again)"
 PROVENANCE = ("code_version", "code_commit", "host", "platform", "started", "finished",
               "command", "study_file", "study_overrides")
 
@@ -117,9 +119,12 @@ def describe_store(root: str | Path) -> str:
             continue
         params = d.get("params") or {}
         stages.add(str(d.get("stage_id", "")))
+        status = d.get("status", "?")
+        if status == "failed" and isinstance(d, dict) and not Record.from_dict(d).is_result():
+            status = LOST  # an older version's record of a lost task: the next run computes it
         rows.append({"study": params.get("study.name", "?"),
                      "protocol": params.get("study.protocol", "?"),
-                     "code": d.get("code", "?"), "status": d.get("status", "?"),
+                     "code": d.get("code", "?"), "status": status,
                      "finished": d.get("finished", ""), "bytes": f.stat().st_size})
     packs = [p for p in sorted(packings_dir.glob("*.nc")) if not p.name.startswith(".")] \
         if packings_dir.is_dir() else []
@@ -135,6 +140,7 @@ def describe_store(root: str | Path) -> str:
             n = g["status"].value_counts()
             table.append({"study": study, "protocol": protocol, "cases": len(g),
                           **{s: int(n.get(s, 0)) for s in STATUSES},
+                          **({LOST: int(n[LOST])} if LOST in n else {}),
                           "size": _size(float(g["bytes"].sum())),
                           "last finished": str(g["finished"].max())[:19],
                           "code version": code})

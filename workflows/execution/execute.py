@@ -13,9 +13,10 @@ Worker deaths (retry policy): a dask worker process that dies while it runs a ca
 of memory, a crash) is restarted by its nanny and the scheduler gives the case to a worker
 again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three times
 (``distributed.scheduler.allowed-failures`` of the LocalCluster's scheduler; a ``--scheduler``
-keeps its own setting). A case whose every attempt killed its worker is recorded 'failed' with
-the reason "worker died: KilledWorker: …" and the study goes on; ``--retry-failed`` runs it
-again. A LocalCluster worker holds one case at a time (scheduler worker-saturation 1), so a
+keeps its own setting). A case whose every attempt killed its worker is not recorded (a worker
+lost is not the case's failure: it may be the machine's memory, a neighbour, a batch system's
+time limit): the study goes on, the run ends with ``errors.CasesLost`` naming it, and the next
+plain run computes it again. A LocalCluster worker holds one case at a time (scheduler worker-saturation 1), so a
 death counts against the case it ran and no other; the record an attempt wrote before its worker
 died is this run's own (``Record.run_id``), not a case reused from another run. A case's claim
 (``claims``) is an OS lock, released by the kernel when its worker dies, so the retry is not

@@ -14,6 +14,7 @@ from fault_helpers import FAULTS, DaskCluster
 from study_helpers import REPO, TINY, cli_env
 
 from workflows.archive.dataset import open_archive
+from workflows.archive.summary import describe_store
 from workflows.execution import execute
 from workflows.execution.records import Record
 from workflows.execution.store import Store
@@ -88,6 +89,7 @@ def test_records_of_lost_tasks_from_older_versions_are_computed_again(tmp_path):
                                 "reason": why, "stage_id": c.stage_id})
         store.put(rec)
         assert store.get(c.case_id).failure == "infrastructure"
+    assert "lost (to run again)" in describe_store(tmp_path / "store")  # not 'failed'
     only = execute.run_study(study, tmp_path / "only.nc", workers=0, stream=None,
                              archive_only=True)
     ds = open_archive(only.archive)
