@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,21 @@ from workflows.execution import execute
 from workflows.study.loader import load_study
 
 pytestmark = pytest.mark.faults
+
+
+def _run_and(out: Path, workers: str, fault: Callable[[], object]) -> tuple[int, str, str]:
+    """Start ``repose run``, do ``fault`` once its first case is recorded, wait for its end:
+    (exit code, stdout, stderr)."""
+    proc = _run_until_first_record(out, workers)
+    try:
+        fault()
+        stdout, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "Traceback" not in err, err
+    return proc.returncode, stdout, err
 
 
 def _run_until_first_record(out: Path, workers: str) -> subprocess.Popen:
@@ -42,16 +58,8 @@ def _run_until_first_record(out: Path, workers: str) -> subprocess.Popen:
 def test_a_study_folder_moved_mid_run_stops_it(tmp_path, workers):
     folder, moved = tmp_path / "study", tmp_path / "moved"
     out = folder / "f.nc"
-    proc = _run_until_first_record(out, workers)
-    try:
-        folder.rename(moved)
-        stdout, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 1, (stdout, err)
-    assert "Traceback" not in err, err
+    code, stdout, err = _run_and(out, workers, lambda: folder.rename(moved))
+    assert code == 1, (stdout, err)
     lines = [ln for ln in err.splitlines() if ln.startswith("repose run:")]
     assert len(lines) == 1, err
     assert f"repose run: stopped: store {folder / 'store'}: the store's folder is gone" in lines[0]
@@ -68,16 +76,8 @@ def test_a_study_folder_moved_mid_run_stops_it(tmp_path, workers):
 
 def test_a_store_deleted_mid_run_stops_it_without_an_archive(tmp_path):
     out = tmp_path / "f.nc"
-    proc = _run_until_first_record(out, "0")
-    try:
-        shutil.rmtree(tmp_path / "store")
-        stdout, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 1, (stdout, err)
-    assert "Traceback" not in err, err
+    code, stdout, err = _run_and(out, "0", lambda: shutil.rmtree(tmp_path / "store"))
+    assert code == 1, (stdout, err)
     assert "the store's folder is gone" in err and "no archive written" in err, err
     assert not out.exists()  # an archive of what is left would miss the deleted cases
     assert not (tmp_path / "store" / "cases").exists()
