@@ -16,12 +16,12 @@ again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three time
 keeps its own setting). A case whose every attempt killed its worker is not recorded (a worker
 lost is not the case's failure: it may be the machine's memory, a neighbour, a batch system's
 time limit): the study goes on, the run ends with ``errors.CasesLost`` naming it, and the next
-plain run computes it again. A LocalCluster worker holds one case at a time (scheduler worker-saturation 1), so a
-death counts against the case it ran and no other; the record an attempt wrote before its worker
-died is this run's own (``Record.run_id``), not a case reused from another run. A case's claim
-(``claims``) is an OS lock, released by the kernel when its worker dies, so the retry is not
-blocked by it. Packings of saved stages are loaded by a task, not scattered from here, so the
-scheduler can load them again when the worker holding one dies.
+plain run computes it again. A LocalCluster worker holds one case at a time (scheduler worker-
+saturation 1), so a death counts against the case it ran and no other; the record an attempt
+wrote before its worker died is this run's own (``Record.run_id``), not a case reused from
+another run. A case's claim (``claims``) is an OS lock, released by the kernel when its worker
+dies, so the retry is not blocked by it. Packings of saved stages are loaded by a task, not
+scattered from here, so the scheduler can load them again when the worker holding one dies.
 
 Ctrl-C: the LocalCluster's worker processes are started with SIGINT blocked
 (``_local_cluster``), so a terminal's Ctrl-C (SIGINT to the whole process group) reaches only
@@ -560,17 +560,19 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               redo: str = "none", worker_retries: int = WORKER_RETRIES,
               run_id: str = "") -> None:
     from distributed import as_completed
+    from distributed.utils import silence_logging_cmgr
 
     warm = warm_cache()
     progress.message(f"numba cache warm ({warm:.1f} s)")
     # the run says what goes wrong itself, in one line (a lost scheduler, a dead worker): the
-    # client's own log lines would repeat it with tracebacks (its reconnection attempts)
-    quiet, level = logging.getLogger("distributed"), logging.getLogger("distributed").level
-    quiet.setLevel(logging.CRITICAL)
+    # client's own log lines would repeat it with tracebacks (its reconnection attempts, which
+    # closing the client cancels); distributed's handler, not its loggers (each has a level)
+    quiet = silence_logging_cmgr(logging.CRITICAL)
+    quiet.__enter__()
     try:
         client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
     except BaseException:
-        quiet.setLevel(level)
+        quiet.__exit__(None, None, None)
         raise
     summary.dashboard = dash
     try:
@@ -623,7 +625,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         client.close(timeout=CLOSE_TIMEOUT)
         if cluster is not None:
             cluster.close()
-        quiet.setLevel(level)
+        quiet.__exit__(None, None, None)
 
 
 CLOSE_TIMEOUT = 10.0  # [s] to close a client whose scheduler may be gone
