@@ -16,12 +16,12 @@ again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three time
 keeps its own setting). A case whose every attempt killed its worker is not recorded (a worker
 lost is not the case's failure: it may be the machine's memory, a neighbour, a batch system's
 time limit): the study goes on, the run ends with ``errors.CasesLost`` naming it, and the next
-plain run computes it again. A LocalCluster worker holds one case at a time (scheduler worker-
-saturation 1), so a death counts against the case it ran and no other; the record an attempt
-wrote before its worker died is this run's own (``Record.run_id``), not a case reused from
-another run. A case's claim (``claims``) is an OS lock, released by the kernel when its worker
-dies, so the retry is not blocked by it. Packings of saved stages are loaded by a task, not
-scattered from here, so the scheduler can load them again when the worker holding one dies.
+plain run computes it again. A LocalCluster worker holds one case at a time (scheduler
+worker-saturation 1), so a death counts against the case it ran and no other; the record an
+attempt wrote before its worker died is this run's own (``Record.run_id``), not a case reused
+from another run. A case's claim (``claims``) is an OS lock, released by the kernel when its
+worker dies, so the retry is not blocked by it. Packings of saved stages are loaded by a task,
+not scattered from here, so the scheduler can load them again when the worker holding one dies.
 
 Ctrl-C: the LocalCluster's worker processes are started with SIGINT blocked
 (``_local_cluster``), so a terminal's Ctrl-C (SIGINT to the whole process group) reaches only
