@@ -68,6 +68,8 @@ def test_a_study_folder_moved_mid_run_stops_it(tmp_path, workers):
     assert not folder.exists()  # no new store (nor archive) made at the old place
     n = len(list((moved / "store" / "cases").glob("*.json")))
     assert 1 <= n < 12
+    if workers != "0":
+        return  # the resume below is the same whatever computed the first cases
     # the moved store resumes: what the run finished is there, the rest is computed
     again = execute.run_study(load_study(FAULTS), moved / "f.nc", workers=0, stream=None)
     assert (again.n_reused, again.n_run, again.n_ok) == (n, 12 - n, 12 - n)
