@@ -13,14 +13,15 @@ Worker deaths (retry policy): a dask worker process that dies while it runs a ca
 of memory, a crash) is restarted by its nanny and the scheduler gives the case to a worker
 again, up to ``WORKER_RETRIES`` (2) times, so a case is tried at most three times
 (``distributed.scheduler.allowed-failures`` of the LocalCluster's scheduler; a ``--scheduler``
-keeps its own setting). A case whose every attempt killed its worker is recorded 'failed' with
-the reason "worker died: KilledWorker: …" and the study goes on; ``--retry-failed`` runs it
-again. A LocalCluster worker holds one case at a time (scheduler worker-saturation 1), so a
-death counts against the case it ran and no other; the record an attempt wrote before its worker
-died is this run's own (``Record.run_id``), not a case reused from another run. A case's claim
-(``claims``) is an OS lock, released by the kernel when its worker dies, so the retry is not
-blocked by it. Packings of saved stages are loaded by a task, not scattered from here, so the
-scheduler can load them again when the worker holding one dies.
+keeps its own setting). A case whose every attempt killed its worker is not recorded (a worker
+lost is not the case's failure: it may be the machine's memory, a neighbour, a batch system's
+time limit): the study goes on, the run ends with ``errors.CasesLost`` naming it, and the next
+plain run computes it again. A LocalCluster worker holds one case at a time (scheduler
+worker-saturation 1), so a death counts against the case it ran and no other; the record an
+attempt wrote before its worker died is this run's own (``Record.run_id``), not a case reused
+from another run. A case's claim (``claims``) is an OS lock, released by the kernel when its
+worker dies, so the retry is not blocked by it. Packings of saved stages are loaded by a task,
+not scattered from here, so the scheduler can load them again when the worker holding one dies.
 
 Ctrl-C: the LocalCluster's worker processes are started with SIGINT blocked
 (``_local_cluster``), so a terminal's Ctrl-C (SIGINT to the whole process group) reaches only
@@ -30,6 +31,17 @@ the run, which writes the archive of what is done and closes the cluster; no wor
 A store write that fails (``errors.WriteFailed``: full disk, quota) stops the run at once; the
 archive of what the store holds is still written if it can be, and ``errors.RunStopped`` says
 what was written and where.
+
+Infrastructure is never a case's failure: the worker's task records only the case's own
+outcome (``claims``), and nothing the run sees go wrong around a task is recorded. A lost
+scheduler or scheduler connection, or a task the scheduler cancelled (``errors.ClusterLost``),
+stops the run at once (distributed has already cancelled every future of the client: there is
+nothing to wait for); a case whose every worker died (``KilledWorker``) or whose task was lost
+otherwise is left unrecorded while the rest of the study runs, and the run ends with
+``errors.CasesLost``. Either way the archive of what the store holds is written, the exit is
+non-zero, and the next plain run computes the cases left. A store moved or deleted while the run
+runs (``errors.StoreGone``: a task found it missing, or records the run had are gone at the end)
+stops it without writing an archive, which would lack the cases the store held.
 
 Parallelism (style §3.8–3.9): the Numba cache is warmed in this process (``engine.warm_up``)
 before any worker starts, so workers only read it. By default a ``LocalCluster`` with one worker
@@ -55,13 +67,22 @@ from typing import IO, Any
 
 import engine
 
+from .. import outputs
 from ..archive import dataset
-from ..study import identity
 from ..study.grid import Case
 from ..study.loader import Study
 from . import packings, provenance
 from .claims import run_case_claimed, run_stage_claimed, stage_record
-from .errors import Interrupted, RunError, RunStopped, WriteFailed
+from .errors import (
+    CasesLost,
+    ClusterLost,
+    Infrastructure,
+    Interrupted,
+    RunError,
+    RunStopped,
+    StoreGone,
+    WriteFailed,
+)
 from .progress import Progress
 from .records import Record
 from .store import CorruptRecord, Store
@@ -113,6 +134,7 @@ class RunSummary:
     elapsed: float = 0.0
     dashboard: str = ""
     failures: list[str] = field(default_factory=list)
+    lost: list[tuple[str, str]] = field(default_factory=list)  # (case label, why): unrecorded
 
 
 def warm_cache() -> float:
@@ -144,34 +166,78 @@ def check_workers(workers: int | None) -> None:
                        "integer >= 1 (LocalCluster worker processes)")
 
 
-def check_output(path: Path, study: Study) -> None:
-    """Refuse to replace a file that exists and is not an archive of this study (same
-    study_name and protocol): ``-o notes.txt`` used to overwrite notes.txt silently.
+def check_paths(study: Study, archive: Path, store_root: Path, store_given: bool,
+                force: bool = False, make: bool = True, option: str = "-o") -> outputs.Target:
+    """Check the archive and store paths before any work; the archive's ``outputs.Target``.
+
+    The archive: not the study file, not a file of another kind or study unless ``force``, in
+    a folder that can be written (``outputs.check``). The store: not a plain file, neither the
+    archive's path nor a folder holding it or held by it.
 
     Raises:
-        RunError: naming the file and what it is.
+        RunError: naming the option, the path and what is allowed.
     """
-    if not path.exists():
-        return
-    import xarray as xr
+    label = store_label(store_root, store_given)
+    a, r = archive.resolve(), store_root.resolve()
+    if a == r:
+        raise RunError(f"{label}: is the archive's path (-o {archive}); allowed: a store "
+                       "folder apart from the archive file")
+    if r in a.parents:
+        raise RunError(f"-o {archive}: is inside the store {store_root}; allowed: an archive "
+                       "outside the store folder")
+    if a in r.parents:
+        raise RunError(f"{label}: is inside the archive's path -o {archive}; allowed: a "
+                       "store folder apart from the archive file")
+    if store_root.exists() and not store_root.is_dir():
+        raise RunError(f"{label}: is a file, not a store folder; allowed: a folder (made if "
+                       "missing)")
+    return outputs.check(archive, "archive", inputs=[study.file], force=force, make=make,
+                         option=option,
+                         identity=outputs.study_identity(study.name, study.protocol.name,
+                                                         study.file))
 
-    what = None
-    if path.is_dir():
-        what = "a directory"
-    else:
-        try:
-            with xr.open_dataset(path, engine="netcdf4") as ds:
-                name, proto = ds.attrs.get("study_name"), ds.attrs.get("study_protocol")
-        except (OSError, ValueError, RuntimeError, KeyError, IndexError):
-            what = "not a netCDF file"
-        else:
-            if "status" not in ds.variables or name is None:
-                what = "a netCDF file that is not a repose archive"
-            elif (name, proto) != (study.name, study.protocol.name):
-                what = f"the archive of study '{name}' ({proto})"
-    if what is not None:
-        raise RunError(f"-o {path}: exists and is {what}; allowed: a new path, an archive of "
-                       f"study '{study.name}', or --force to replace it")
+
+def store_label(root: Path, given: bool) -> str:
+    """How messages name the store: the option, or the default."""
+    return f"--store {root}" if given else f"the store {root} (the default: beside -o)"
+
+
+def check_store_folder(root: Path, label: str) -> None:
+    """Refuse a store that does not exist and cannot be made: the nearest folder above it
+    that exists is not writable (``repose validate``, which makes nothing)."""
+    folder = root
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    error = outputs.writable(folder) if folder != root else None
+    if error is not None:
+        raise RunError(f"{label}: cannot be made in {folder}: {error}; allowed: a writable "
+                       "folder")
+
+
+def open_store(root: Path, label: str) -> Store:
+    """The store of a run: its folders made, or, when it cannot be written (a read-only
+    store), opened as it is for reading (``check_store_writable`` says whether cases can run).
+
+    Raises:
+        RunError: no store there and none can be made.
+    """
+    try:
+        return Store(root)
+    except OSError as e:
+        if not (root / "cases").is_dir():
+            raise RunError(f"{label}: cannot make {e.filename or root}: {e.strerror or e}; "
+                           "allowed: a writable folder") from e
+        return Store(root, create=False)
+
+
+def check_store_writable(store: Store, label: str) -> None:
+    """Refuse, before any case runs, a store its cases cannot be written to (read-only)."""
+    for d in (store.cases_dir, store.packings_dir, store.locks_dir):
+        error = "no such folder" if not d.is_dir() else outputs.writable(d)
+        if error is not None:
+            raise RunError(f"{label}: cannot write in {d}: {error}; cases to run are written "
+                           "there; allowed: a writable store, or --archive-only to archive "
+                           "what it holds")
 
 
 def connect(scheduler: str) -> Any:
@@ -326,22 +392,31 @@ def run_study(
         RunSummary.
 
     Raises:
-        RunError: a bad worker count, an unreachable scheduler, or an ``archive_path`` that
-            is another file (``check_output``), before anything is written.
+        RunError: a bad worker count, an unreachable scheduler, an ``archive_path`` that
+            is another file or cannot be written, a store that cannot be one or cannot be
+            written with cases to run (``check_paths``, ``check_store_writable``), before
+            anything is written.
         Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
             is done was written.
-        RunStopped: a store or archive write failed (full disk); what could be written was.
+        RunStopped: an infrastructure fault stopped the run: a store or archive write failed
+            (full disk, read-only), the store went away (``StoreGone``), the scheduler was
+            lost (``ClusterLost``); what could be written was.
+        CasesLost: the study ran but some cases have no record for reasons outside them (their
+            worker died on every attempt); the archive was written.
     """
     check_workers(workers)
-    if not force:
-        check_output(Path(archive_path), study)
+    root = Path(store_root) if store_root else default_store(archive_path)
+    label = store_label(root, bool(store_root))
+    target = check_paths(study, Path(archive_path), root, bool(store_root), force)
     t_start = time.monotonic()
     started = provenance.now()
-    store = Store(store_root or default_store(archive_path))
+    store = open_store(root, label)
     corrupt: list[CorruptRecord] = []
     todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
     if archive_only:
         todo = []
+    if todo:
+        check_store_writable(store, label)
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)
     progress = Progress(len(todo), stream)
     for bad in corrupt:
@@ -357,8 +432,13 @@ def run_study(
     # nothing but missing cases
     client = connect(scheduler) if todo and scheduler else None
 
+    had = {c.case_id for c in study.cases} - {c.case_id for c in todo}  # intact at the start
+    if archive_only:
+        had = set(store.records(had))
+
     def finish(rec: Record, case: Case, reused: bool = False) -> None:
         """Count a case done; a worker wrote its record under its claim (``claims``)."""
+        had.add(case.case_id)
         if reused:  # another run on this store computed it while this one waited
             summary.n_reused += 1
             progress.update(rec, case.label())
@@ -382,7 +462,7 @@ def run_study(
             summary.n_stages_prepared += 1
 
     stopped: KeyboardInterrupt | None = None
-    write_error: WriteFailed | None = None
+    fault: Infrastructure | None = None
     try:
         if todo:
             if workers == 0 and not scheduler:
@@ -392,8 +472,8 @@ def run_study(
                           progress, client, redo, worker_retries, run_id)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
-    except WriteFailed as e:  # full disk: every further write fails too; archive what is done
-        write_error = e
+    except (WriteFailed, ClusterLost) as e:  # every further write or task would fail too
+        fault = e
     finally:
         summary.elapsed = time.monotonic() - t_start
         left_out: list[CorruptRecord] = []
@@ -403,48 +483,41 @@ def run_study(
             if bad.path not in said:
                 progress.message(f"damaged record ({bad.why}): {bad.path}; left out of the "
                                  "archive")
-        attrs = provenance.collect(study, started, provenance.now(), command)
-        ds = dataset.build_dataset(study, records, attrs)
+        damaged = {b.path.stem for b in left_out}
+        gone = sorted(had - set(records) - damaged)
+        if not store.cases_dir.is_dir() and not isinstance(fault, StoreGone):
+            fault = StoreGone(store.root, f"{store.cases_dir} is missing")
+        elif gone and not isinstance(fault, StoreGone):
+            fault = StoreGone(store.root, f"{len(gone)} of the {len(had)} records this run "
+                                          "had are no longer in it")
         archive_error: WriteFailed | None = None
-        try:
-            summary.archive = dataset.write_archive(ds, archive_path)
-        except (OSError, RuntimeError) as e:  # netCDF reports a full disk as "HDF error"
-            archive_error = _write_error(Path(archive_path), e)
-            summary.archive = None
-    if write_error is not None or archive_error is not None:
-        cause = write_error if write_error is not None else archive_error
+        summary.archive = None
+        if isinstance(fault, StoreGone):
+            pass  # an archive of what is left would lack the cases the store held
+        else:
+            attrs = provenance.collect(study, started, provenance.now(), command)
+            ds = dataset.build_dataset(study, records, attrs)
+            try:
+                summary.archive = dataset.write_archive(ds, target)
+            except WriteFailed as e:  # a full disk, a read-only folder, its folder gone
+                archive_error = e
+    if fault is not None or archive_error is not None:
+        cause = fault if fault is not None else archive_error
         assert cause is not None
+        why = ("it would lack the cases the store held" if isinstance(
+            fault, StoreGone) else "" if archive_error is None or archive_error is cause
+            else archive_error.describe())
         raise RunStopped(cause, store.root, len(records), summary.n_cases, summary.archive,
-                         "" if archive_error is None or archive_error is cause
-                         else archive_error.describe()) from cause
+                         why) from cause
     if stopped is not None:
         assert summary.archive is not None
         raise Interrupted(str(stopped) or "interrupted", summary.archive, store.root,
                           len(records), summary.n_cases
                           ) from stopped
+    if summary.lost:
+        raise CasesLost(summary.lost, summary.archive, store.root, len(records),
+                        summary.n_cases)
     return summary
-
-
-LOW_SPACE = 1 << 20  # [bytes] free below which a failed netCDF write is taken for a full disk
-
-
-def _write_error(path: Path, e: BaseException) -> WriteFailed:
-    """A failed archive write as a ``WriteFailed`` naming the file. netCDF reports a full disk
-    as "NetCDF: HDF error" or even "Permission denied" (HDF5 could not create the file): the
-    free space of the file system tells."""
-    import errno
-    import shutil
-
-    try:
-        free = shutil.disk_usage(path.parent).free
-    except OSError:
-        free = None
-    if free is not None and free < LOW_SPACE:
-        return WriteFailed(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({free} bytes free; "
-                                         f"netCDF: {e})", str(path))
-    if isinstance(e, OSError) and e.errno:
-        return WriteFailed(e.errno, e.strerror or str(e), str(path))
-    return WriteFailed(errno.EIO, f"{type(e).__name__}: {e}", str(path))
 
 
 def _stage_record(store: Store, stage_id: str) -> Record | None:
@@ -487,11 +560,20 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               redo: str = "none", worker_retries: int = WORKER_RETRIES,
               run_id: str = "") -> None:
     from distributed import as_completed
-    from distributed.scheduler import KilledWorker
+    from distributed.utils import silence_logging_cmgr
 
     warm = warm_cache()
     progress.message(f"numba cache warm ({warm:.1f} s)")
-    client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
+    # the run says what goes wrong itself, in one line (a lost scheduler, a dead worker): the
+    # client's own log lines would repeat it with tracebacks (its reconnection attempts, which
+    # closing the client cancels); distributed's handler, not its loggers (each has a level)
+    quiet = silence_logging_cmgr(logging.CRITICAL)
+    quiet.__enter__()
+    try:
+        client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
+    except BaseException:
+        quiet.__exit__(None, None, None)
+        raise
     summary.dashboard = dash
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
@@ -499,6 +581,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
         token = run_id
+        address = scheduler or "of the LocalCluster"
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():
             # a saved packing is loaded by this task too (under the stage's claim): a task's
@@ -516,37 +599,65 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                 futures[f] = ("case", c)
         for fut in as_completed(list(futures)):
             kind, what = futures.pop(fut)
-            if kind == "stage":
-                try:
-                    save_stage(*fut.result())
-                except WriteFailed:
-                    raise
-                except Exception as e:  # the cases of this stage report it
-                    progress.message(f"preparation {what} did not finish: {e!r}")
-                fut.release()
-                continue
-            reused = False
             try:
-                rec, reused = fut.result()
+                result = fut.result()
             except WriteFailed:
                 raise
-            except Exception as e:  # the task was lost: record it, go on
-                if isinstance(e, KilledWorker):
-                    why = (f"worker died: KilledWorker: the worker process running it died "
-                           f"{e.allowed_failures + 1} times (killed, out of memory or a "
-                           "crash; retried each time)")
+            except Exception as e:  # lost around the task: nothing is recorded (docstring)
+                lost = _cluster_lost(e, client, address)
+                if lost is not None:
+                    raise lost from e
+                why = _lost_reason(e)
+                if kind == "stage":  # its cases report it
+                    progress.message(f"preparation {what} not done: {why}")
                 else:
-                    why = f"task error: {type(e).__name__}: {e}"
-                rec = Record(what.case_id, "case", "failed", reason=why,
-                             stage_id=what.stage_id, started=provenance.now(),
-                             finished=provenance.now(), point=dict(what.point),
-                             params=dict(what.params), code=identity.code_version(),
-                             run_id=run_id)
-                # kept only where no run wrote a record (a record another run wrote wins)
-                store.put(rec, replace=False)
+                    summary.lost.append((what.label(), why))
+                    progress.message(f"not computed: {what.label()}: {why}; nothing recorded")
+                fut.release()
+                continue
             fut.release()
-            finish(rec, what, reused)
+            if kind == "stage":
+                save_stage(*result)
+            else:
+                rec, reused = result
+                finish(rec, what, reused)
     finally:
-        client.close()
+        client.close(timeout=CLOSE_TIMEOUT)
         if cluster is not None:
             cluster.close()
+        quiet.__exit__(None, None, None)
+
+
+CLOSE_TIMEOUT = 10.0  # [s] to close a client whose scheduler may be gone
+
+
+def _cluster_lost(e: BaseException, client: Any, where: str) -> ClusterLost | None:
+    """The scheduler side of a task's exception, if it is one: the connection to the
+    scheduler lost (the client no longer running, a closed comm) or the task cancelled."""
+    from concurrent.futures import CancelledError
+
+    from distributed.comm.core import CommClosedError
+
+    connected = getattr(client, "status", "running") == "running"
+    text = _first_line(e)
+    if not connected or isinstance(e, CommClosedError) or getattr(
+            e, "reason", "") == "scheduler-connection-lost":
+        return ClusterLost(f"lost the dask scheduler {where} ({text})")
+    if isinstance(e, CancelledError):
+        return ClusterLost(f"the dask scheduler {where} cancelled the run's tasks ({text})")
+    return None
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+
+
+def _lost_reason(e: BaseException) -> str:
+    """Why a task gave no record, in one line (never the case's own failure)."""
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(e, KilledWorker):
+        return (f"the worker process running it died {e.allowed_failures + 1} times "
+                "(KilledWorker: killed, out of memory or a crash; retried each time)")
+    return f"its task was lost ({_first_line(e)})"
