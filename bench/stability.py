@@ -107,8 +107,8 @@ SCHEMES: tuple[str, ...] = ("euler", "verlet", "overdamped")
 OVERDAMPED_LONG_STEPS = 100_000
 OUTCOMES: tuple[str, ...] = (
     "stable", "refused", "unstable_nonfinite", "unstable_overlap", "unstable_energy_growth",
-    "unstable_noconverge", "silent_nonfinite", "error",
-)
+    "unstable_noconverge", "silent_nonfinite", "error", "unstable_escaped", "unstable_too_fast",
+)  # appended, not inserted: the codes of committed results keep their meaning
 SWEEP_SCENES: tuple[str, ...] = ("mono_lattice", "dimer_lattice")
 LIMIT_SCENES: tuple[str, ...] = ("pressed_patch", "mono_lattice", "dimer_lattice",
                                  "pressed_patch_k50")

@@ -37,7 +37,7 @@ import numpy as np
 from . import kernels
 from .errors import Unstable
 from .params import field_meta, param
-from .simulation import Simulation
+from .simulation import Simulation, check_contained
 
 MINIMIZE_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "stuck", "stopped")
 
@@ -173,7 +173,8 @@ def minimize(
 
     Raises:
         ValueError: gravity is 0 (the tolerance is relative to the weight).
-        Unstable: non-finite positions or an overlap beyond the run's bound.
+        Unstable: non-finite positions, an overlap beyond the run's bound or an element
+            outside the box.
     """
     settings = settings or MinimizeSettings()
     contact = sim.contact
@@ -223,6 +224,8 @@ def minimize(
                 f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
                 "minimisation; k_g is too soft for the load",
             )
+        check_contained(s, iterations, f"gravity g = {contact.gravity:g}, k_g = {contact.k_g:g} "
+                        "(energy minimisation)")
         if status == kernels.CONVERGED:
             status_name = "converged"
             break

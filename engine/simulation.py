@@ -29,11 +29,15 @@ import numpy as np
 from . import kernels, neighbors
 from .errors import Unstable
 from .params import ContactParams, RunParams, as_kernel, check_dynamics
+from .scene import FLOOR, LEFT, RIGHT, TOP
 from .stability import check_dt, step_limit
 from .state import State
 
 # mobile elements from which spatial sorting is on by default (measured: benchmarks/engine.md)
 SORT_MIN_ELEMENTS = 10_000
+# an element may travel at most this many r_g in one step: beyond it, it can pass an element or
+# the lining between two steps without ever overlapping it (the overlap bound sees step ends)
+TRAVEL_MAX = 1.0
 # the State fields that the kernels change (copied between the public and the sorted State)
 _ELEMENT_FIELDS = ("pos", "vel")
 _GRAIN_FIELDS = ("com", "angle", "com_vel", "omega", "acc", "alpha")
@@ -46,6 +50,58 @@ def _take_dynamic(src: State, dst: State, elements: np.ndarray, grains: np.ndarr
     for name in _GRAIN_FIELDS:
         np.take(getattr(src, name), grains, axis=0, out=getattr(dst, name))
     dst.gravity_angle, dst.time, dst.step = src.gravity_angle, src.time, src.step
+
+
+def _box_lines(s: State) -> tuple[float, float, float, float] | None:
+    """(x_lo, x_hi, y_lo, y_hi): the lines an element centre cannot cross without passing
+    through the box's lining (the centres of the left, right, floor and lid lining; a smooth
+    floor's plane), from the lining as it is now (the collapse moves the right wall). None
+    without a box: a state whose lining has no left and right walls (``scene.wall_elements``
+    always makes both; tests' free scenes label their immobile elements 'floor' only). An
+    open top has no upper line (a grain above the walls falls back in, or below the floor)."""
+    wall_id = s.wall_id
+    if not (np.any(wall_id == LEFT) and np.any(wall_id == RIGHT)):
+        return None
+    walls = s.pos[s.n_mobile:]
+    x_lo = float(walls[wall_id == LEFT, 0].max())
+    x_hi = float(walls[wall_id == RIGHT, 0].min())
+    floor = wall_id == FLOOR
+    y_lo = -np.inf
+    if np.any(floor):
+        y_lo = float(walls[floor, 1].min())
+    for nx, ny, c in s.planes:  # a smooth floor n.x >= c with n = (0, 1)
+        if nx == 0.0 and ny > 0.0:
+            y_lo = max(y_lo, float(c / ny))
+    top = wall_id == TOP
+    y_hi = float(walls[top, 1].max()) if np.any(top) else np.inf
+    return x_lo, x_hi, y_lo, y_hi
+
+
+def check_contained(s: State, step: int, load: str) -> None:
+    """Raise Unstable('escaped') when a mobile element of ``s`` is outside its box.
+
+    Args:
+        s: the state (its lining gives the box, ``_box_lines``).
+        step: the step (or minimisation iteration) to report.
+        load: the parameters to name in the diagnosis ("gravity g = …, k_g = …, dt = …").
+    """
+    lines = _box_lines(s)
+    if lines is None or s.n_mobile == 0:
+        return
+    x_lo, x_hi, y_lo, y_hi = lines
+    pos = s.pos[: s.n_mobile]
+    for side, bad in (("below the floor", pos[:, 1] < y_lo),
+                      ("beyond the left wall", pos[:, 0] < x_lo),
+                      ("beyond the right wall", pos[:, 0] > x_hi),
+                      ("above the lid", pos[:, 1] > y_hi)):
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise Unstable(
+                "escaped", step,
+                f"{int(np.count_nonzero(bad))} element(s) {side} (e.g. at ({pos[k, 0]:.4g}, "
+                f"{pos[k, 1]:.4g}); the box's lining: x in [{x_lo:g}, {x_hi:g}], y from "
+                f"{y_lo:g}): it passed through the lining, contacts not resolved at {load}",
+            )
 
 
 class Status(IntEnum):
@@ -399,6 +455,7 @@ class Simulation:
                     )
                 if s.step % rp.energy_check_every == 0:
                     self._check_energy()
+                    self._check_physical()
                 due = [r for r in recorders if s.step % r.every == 0]
                 check = until is not None and s.step % until_every == 0
                 if due or check:
@@ -409,6 +466,7 @@ class Simulation:
                     self._pull()
                     if stop:
                         break
+            self._check_physical()
         finally:
             self._push()
             done_steps = s.step - start
@@ -452,6 +510,35 @@ class Simulation:
         if not np.isfinite(e.total):
             raise Unstable("nonfinite", s.step, "non-finite energy")
         self._energy_ref = (total, soft, s.gravity_angle)
+
+    def _check_physical(self) -> None:
+        """A run the numbers do not flag can still be meaningless: stop it as Unstable when an
+        element is outside the box or moves further than TRAVEL_MAX r_g per step (issue 24: a
+        large gravity passed every grain through the floor lining between two steps, with no
+        overlap and no energy growth to see). Once per chunk, O(n_mobile)."""
+        s = self._work
+        if s.n_mobile == 0:
+            return
+        check_contained(s, s.step, self._load_text())
+        v2 = np.einsum("ij,ij->i", s.vel[: s.n_mobile], s.vel[: s.n_mobile])
+        i = int(np.argmax(v2))
+        travel = float(np.sqrt(v2[i])) * self.run_params.dt
+        if travel > TRAVEL_MAX * self.contact.radius:
+            raise Unstable(
+                "too_fast", s.step,
+                f"an element moves {travel:.4g} per step, more than {TRAVEL_MAX:g} r_g per step "
+                f"(r_g = {self.contact.radius:g}) at dt = {self.run_params.dt:g}: contacts are "
+                f"not resolved (speed {np.sqrt(v2[i]):.4g}; gravity g = {self.contact.gravity:g}, "
+                f"free fall g/eta = {self._fall_speed():.4g}); reduce dt or gravity",
+            )
+
+    def _load_text(self) -> str:
+        c = self.contact
+        return f"gravity g = {c.gravity:g}, k_g = {c.k_g:g}, dt = {self.run_params.dt:g}"
+
+    def _fall_speed(self) -> float:
+        eta = self.contact.eta
+        return self.contact.gravity / eta if eta > 0 else float("inf")
 
     # --------------------------------------------------------------- queries
     def kinetic_per_element(self) -> float:
