@@ -15,11 +15,12 @@ from .preparation import (
     Packing,
     PrepareInfo,
     PrepareSettings,
+    check_preparation,
     preparation_run,
     prepare,
     surface_profile,
 )
-from .scene import Box, wall_elements
+from .scene import Box, check_lining, wall_elements
 from .shapes import Shape, bent_trimer, linear_nmer
 from .simulation import Counters, Energies, Simulation, Status
 from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rate, wall_contact
@@ -30,6 +31,7 @@ from .tilting import (
     TiltSettings,
     TiltStates,
     check_quasi_static,
+    check_tilt,
     tilt,
     tilt_run,
 )
@@ -70,7 +72,10 @@ __all__ = [
     "bent_trimer",
     "build_state",
     "check_dt",
+    "check_lining",
+    "check_preparation",
     "check_quasi_static",
+    "check_tilt",
     "collapse",
     "critical_dt",
     "flank_slope",

@@ -36,8 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ParameterError
-from .params import check_choices, check_positive, param
-from .scene import LEFT, RIGHT
+from .params import check_choices, check_positive, check_range, param
+from .scene import LEFT, RIGHT, Box
+from .shapes import Shape
 from .state import State
 from .surface import delaunay_neighbors, free_surface
 
@@ -88,11 +89,40 @@ class DetectorSettings:
                        "surface_displacement", "surface_length")
         if self.min_fraction > 1:
             raise ParameterError(own, "min_fraction", self.min_fraction, "(0, 1]")
-        if not self.wall_margin >= 0:
-            raise ParameterError(own, "wall_margin", self.wall_margin, ">= 0")
+        check_range(own, "wall_margin", self.wall_margin, 0.0)
         if self.window < self.check_every:
             raise ParameterError(own, "window", self.window,
                                  f">= check_every = {self.check_every!r}")
+
+
+def grain_length(shape: Shape, radius: float) -> float:
+    """Length of a grain: its largest element distance + 2 r_g [length] (the wall margin's
+    unit)."""
+    d = shape.offsets[:, None, :] - shape.offsets[None, :, :]
+    return math.sqrt(float(np.max(np.sum(d * d, axis=2)))) + 2.0 * radius
+
+
+def check_watched(settings: DetectorSettings, box: Box, shape: Shape, radius: float) -> None:
+    """Refuse a surface detector whose wall margins leave no place for a grain it watches.
+
+    A watched grain's centre is at least ``wall_margin`` grain lengths from the inner face of
+    both side linings (r_g inside their centre lines at x = 0 and x = right_x): possible only
+    when 2 wall_margin L <= right_x - 2 r_g. Only when the surface detector is used (it decides
+    theta_s, or ``record_all`` asks for its angle too).
+
+    Raises:
+        ParameterError: naming DetectorSettings.wall_margin.
+    """
+    if settings.kind != "surface" and not settings.record_all:
+        return
+    length = grain_length(shape, radius)
+    limit = (box.right_x - 2.0 * radius) / (2.0 * length)
+    if settings.wall_margin > limit:
+        raise ParameterError(
+            "DetectorSettings", "wall_margin", settings.wall_margin,
+            f"<= {limit:.3g} here: the surface detector watches grains farther than wall_margin "
+            f"grain lengths ({length:g}) from both side walls of a box {box.right_x:g} wide "
+            f"(r_g = {radius:g})")
 
 
 class AvalancheDetector:
@@ -208,7 +238,7 @@ class SurfaceDetector:
         x = pos[:n, 0]
         x_min = np.minimum.reduceat(x, start[:-1]) if n else np.zeros(0)
         x_max = np.maximum.reduceat(x, start[:-1]) if n else np.zeros(0)
-        length = self._grain_lengths(state, radius)
+        length = self._grain_lengths(state, radius)  # (see grain_length: the shape's)
         com_x = np.add.reduceat(x, start[:-1]) / np.maximum(np.diff(start), 1) if n else x
         keep = on_surface.copy()
         walls = state.pos[n:, 0]

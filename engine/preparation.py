@@ -59,12 +59,13 @@ from .params import (
     RunParams,
     check_choices,
     check_positive,
+    check_range,
     field_meta,
     param,
 )
-from .scene import Box, floor_level, wall_elements, wall_planes
+from .scene import Box, check_lining, floor_level, wall_elements, wall_planes
 from .shapes import Shape
-from .simulation import Simulation
+from .simulation import TRAVEL_MAX, Simulation
 from .stability import critical_dt
 from .state import State, build_state
 
@@ -154,8 +155,8 @@ class PrepareSettings:
             v = getattr(self, name)  # (rest_vmax = 1e-300: a rest that cannot hold)
             if not (math.isfinite(v) and 0 < v <= MAGNITUDE):
                 raise ParameterError(own, name, v, f"(0, {MAGNITUDE:g}]")
-        if self.fill_height is not None and not self.fill_height > 0:
-            raise ParameterError(own, "fill_height", self.fill_height, "> 0 or None")
+        if self.fill_height is not None:
+            check_range(own, "fill_height", self.fill_height, 0.0, open_low=True)
 
 
 
@@ -447,6 +448,48 @@ def _finish(
 
 
 # ------------------------------------------------------------------------------ prepare
+def check_preparation(box: Box, contact: ContactParams, run: RunParams,
+                      settings: PrepareSettings) -> None:
+    """Refuse a preparation whose physics cannot work, before any work (issue 24).
+
+    A lining ``scene.check_lining`` refuses; a fill height below the first row of element
+    centres (no element would be placed); a drop without gravity (nothing falls); a lattice
+    minimised without gravity (its tolerance is relative to the weight); a drop whose grains,
+    released at the free-fall speed g/eta, move more than ``TRAVEL_MAX`` r_g per step (the run
+    would stop as unstable, too_fast, at its first check).
+
+    Raises:
+        ParameterError: naming the field to change.
+    """
+    r = contact.radius
+    check_lining(box, r)
+    if settings.fill_height is not None:
+        first = floor_level(box, r)
+        if settings.fill_height < first:
+            where = "in the floor pockets" if box.floor == "rough" else "on the floor"
+            raise ParameterError("PrepareSettings", "fill_height", settings.fill_height,
+                                 f">= {first:.3g} here, the height of the first row of element "
+                                 f"centres ({where})")
+    g = contact.gravity
+    if settings.method == "drop":
+        if not g > 0.0:
+            raise ParameterError("ContactParams", "gravity", g,
+                                 "> 0 for a drop (the grains fall under gravity)")
+        if contact.eta > 0.0:
+            dt = preparation_run(contact, run, settings).dt
+            g_max = TRAVEL_MAX * r * contact.eta / dt
+            if g > g_max:
+                raise ParameterError(
+                    "ContactParams", "gravity", g,
+                    f"<= {g_max:.3g} here: a grain released at the free-fall speed g/eta moves "
+                    f"at most r_g per step of the drop (dt = {dt:.3g}, r_g = {r:g}, "
+                    f"eta = {contact.eta:g})")
+    elif settings.lattice_relax == "minimize" and not g > 0.0:
+        raise ParameterError("ContactParams", "gravity", g,
+                             '> 0 for a lattice relaxed by minimisation (its tolerance is '
+                             'relative to the weight; lattice_relax = "dynamics" needs none)')
+
+
 def preparation_run(
     contact: ContactParams, run: RunParams, settings: PrepareSettings
 ) -> RunParams:
@@ -487,10 +530,15 @@ def prepare(
 
     Returns:
         The Packing at rest (or with info.settled = 0 if max_time ran out).
+
+    Raises:
+        ParameterError: parameters ``check_preparation`` refuses.
+        Unstable: the run blew up (``Simulation.run``).
     """
     contact = contact or ContactParams()
     run = run or RunParams()
     settings = settings or PrepareSettings()
+    check_preparation(box, contact, run, settings)
     rng = np.random.default_rng(seed)
     r = contact.radius
     n_elem_target = _target_elements(box, shape, r, settings)

@@ -18,12 +18,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ParameterError
-from .params import check_choices, check_positive, param
+from .params import MAGNITUDE, check_choices, check_positive, check_range, param
 
 FLOOR = 0
 LEFT = 1
 RIGHT = 2
 TOP = 3
+
+# the lining's element spacing, in r_g: below WALL_SPACING_MIN a lining is a smooth wall drawn
+# with ever more elements (1e-9 asked for 4e10 of them); from WALL_SPACING_MAX an element
+# passes between two lining elements (their gap s - 2 r_g reaches a diameter)
+WALL_SPACING_MIN = 0.1
+WALL_SPACING_MAX = 4.0
+# most lining elements of a box: 16 MB of centres; a box 10^6 r_g high is far beyond any pile
+# this code can prepare
+LINING_MAX = 1_000_000
 
 Floor = Literal["rough", "smooth"]
 Top = Literal["open", "closed"]
@@ -52,12 +61,13 @@ class Box:
 
     def __post_init__(self) -> None:
         check_positive(self, "width", "height")
-        if self.wall_spacing is not None and not self.wall_spacing > 0:
-            raise ParameterError("Box", "wall_spacing", self.wall_spacing, "> 0 or None")
+        if self.wall_spacing is not None:
+            check_range("Box", "wall_spacing", self.wall_spacing, 0.0, open_low=True)
         check_choices(self)
-        if self.inner_width is not None and not (0 < self.inner_width <= self.width):
+        if self.inner_width is not None and not (
+                1.0 / MAGNITUDE <= self.inner_width <= self.width):
             raise ParameterError("Box", "inner_width", self.inner_width,
-                                 f"0 < inner_width <= width = {self.width:g}, or None")
+                                 f"[{1.0 / MAGNITUDE:g}, width = {self.width:g}], or None")
 
     @property
     def right_x(self) -> float:
@@ -71,6 +81,41 @@ class Box:
         return asdict(self)
 
 
+def lining_count(box: Box, radius: float) -> float:
+    """Number of lining elements ``wall_elements`` makes, from the lengths alone [1]."""
+    s = box.spacing(radius)
+    rows = (box.width if box.floor == "rough" else 0.0) + 2.0 * box.height + (
+        box.width if box.top == "closed" else 0.0)
+    return rows / s
+
+
+def check_lining(box: Box, radius: float) -> None:
+    """Refuse a lining that cannot hold an element or that is too large to allocate.
+
+    Raises:
+        ParameterError: Box.wall_spacing outside [WALL_SPACING_MIN, WALL_SPACING_MAX) r_g, or
+            a lining of more than LINING_MAX elements (naming the spacing when it is below
+            2 r_g, else the longer of height and width).
+    """
+    s = box.spacing(radius)
+    lo, hi = WALL_SPACING_MIN * radius, WALL_SPACING_MAX * radius
+    if not lo <= s < hi:
+        raise ParameterError(
+            "Box", "wall_spacing", box.wall_spacing,
+            f"[{lo:g}, {hi:g}) here: from r_g / {1 / WALL_SPACING_MIN:g} (a denser lining is a "
+            f'smooth wall: floor = "smooth") to below {WALL_SPACING_MAX:g} r_g (from '
+            f"{WALL_SPACING_MAX:g} r_g an element passes between two lining elements); "
+            f"r_g = {radius:g}")
+    n = lining_count(box, radius)
+    if n > LINING_MAX:
+        name = ("wall_spacing" if s < 2.0 * radius else
+                "height" if 2.0 * box.height >= box.width else "width")
+        raise ParameterError(
+            "Box", name, getattr(box, name),
+            f"a box whose lining has at most {LINING_MAX:g} elements (this one: {n:.2g} at "
+            f"spacing {s:g}; about (width + 2 height) / spacing)")
+
+
 def _line(start: float, stop: float, step: float) -> NDArray[np.float64]:
     n = int(np.floor((stop - start) / step + 1e-9)) + 1
     return start + step * np.arange(max(n, 0), dtype=np.float64)
@@ -81,7 +126,11 @@ def wall_elements(box: Box, radius: float) -> tuple[NDArray[np.float64], NDArray
 
     Returns:
         pos: (n_wall, 2) float64 [length]; wall_id: (n_wall,) FLOOR, LEFT, RIGHT or TOP.
+
+    Raises:
+        ParameterError: a lining ``check_lining`` refuses.
     """
+    check_lining(box, radius)
     s = box.spacing(radius)
     parts: list[NDArray[np.float64]] = []
     ids: list[NDArray[np.int64]] = []

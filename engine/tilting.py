@@ -57,12 +57,14 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from .detection import Detectors, DetectorSettings
+from .detection import Detectors, DetectorSettings, check_watched
 from .errors import ParameterError
 from .minimization import MinimizeResult, MinimizeSettings, minimize
 from .params import ContactParams, RunParams, check_choices, check_positive, param
 from .params import field_meta as _meta
 from .preparation import Packing, PrepareSettings
+from .scene import Box
+from .shapes import Shape
 from .simulation import Simulation
 from .state import State
 
@@ -133,6 +135,21 @@ def check_quasi_static(settings: TiltSettings, contact: ContactParams) -> None:
     """
     if settings.mode == "aqs" and contact.plate_friction == "coulomb":
         raise ParameterError("TiltSettings", "mode", settings.mode, AQS_FRICTION)
+
+
+def check_tilt(settings: TiltSettings, contact: ContactParams, packing_box: Box,
+               shape: Shape) -> None:
+    """Refuse a tilt whose physics cannot work, before any work (issue 24): no gravity (the
+    tilt turns gravity; without it no pile ever fails), or a surface detector that watches no
+    grain (``detection.check_watched``).
+
+    Raises:
+        ParameterError: naming ContactParams.gravity or DetectorSettings.wall_margin.
+    """
+    if not contact.gravity > 0.0:
+        raise ParameterError("ContactParams", "gravity", contact.gravity,
+                             "> 0 for a tilt (the tilt turns gravity; without it no pile fails)")
+    check_watched(settings.detector, packing_box, shape, contact.radius)
 
 
 @dataclass(frozen=True, eq=False)
@@ -369,6 +386,7 @@ def tilt_run(
     run = run or RunParams()
     settings = settings or TiltSettings()
     check_quasi_static(settings, contact)
+    check_tilt(settings, contact, packing.box, packing.shape)
     state = packing.state.copy()
     state.gravity_angle = 0.0
     sim = Simulation(state, contact, run)

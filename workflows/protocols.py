@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 import engine
 
@@ -61,6 +64,23 @@ class Protocol:
         """The names a case of this protocol may archive (see the module docstring)."""
         own = [f.name for f in dataclasses.fields(self.result)] if self.result else []
         return tuple(dict.fromkeys([*own, *PREP_NAMES, *STRUCTURE_NAMES, *CASE_NAMES]))
+
+    def result_dims(self) -> tuple[str, ...]:
+        """The dimensions its array results get in the archive (``execution.tasks``'s rules):
+        the ``dims`` their metadata names, else ``time``, their name's first word
+        (history_theta, profile_x) or ``<name>_index``."""
+        if self.result is None:
+            return ()
+        hints = typing.get_type_hints(self.result)
+        out: list[str] = []
+        for f in dataclasses.fields(self.result):
+            hint = hints.get(f.name)
+            if typing.get_origin(hint) not in (np.ndarray, tuple) and hint is not np.ndarray:
+                continue
+            dims = f.metadata.get("dims")
+            out += list(dims) if dims else [
+                "time", f.name.split("_", 1)[0], f"{f.name}_index"]
+        return tuple(dict.fromkeys(out))
 
 
 def _tilt_cost(s: engine.TiltSettings, dt: float, n: float) -> float:

@@ -16,6 +16,7 @@ from scenes import MONOMER, R_G
 from engine import (
     Box,
     ContactParams,
+    ParameterError,
     PrepareSettings,
     RunParams,
     Simulation,
@@ -69,10 +70,16 @@ def test_an_element_faster_than_r_g_per_step_stops_the_run():
     assert "r_g per step" in info.value.diagnosis and "dt = 0.01" in info.value.diagnosis
 
 
-def test_a_drop_under_a_large_gravity_is_unstable_not_a_pile_below_the_floor():
-    # the reported case: gravity inside the allowed range, every grain fell through the floor
+def test_a_drop_under_a_large_gravity_is_refused_or_unstable_not_a_pile_below_the_floor():
+    # the reported case: gravity inside the allowed range, every grain fell through the floor.
+    # Released at the free-fall speed g/eta = 333, a grain moves 13 per step of the drop: refused
+    # before any work, naming gravity; without plate drag (eta = 0) no speed is known in
+    # advance: the grains accelerate through the floor and the run stops as unstable
     box = Box(width=6.0, height=6.0)
+    settings = PrepareSettings(n_elements=6, max_time=200.0)
+    with pytest.raises(ParameterError) as refused:
+        prepare(box, MONOMER, ContactParams(gravity=100.0), RunParams(), settings)
+    assert (refused.value.owner, refused.value.name) == ("ContactParams", "gravity")
     with pytest.raises(Unstable) as info:
-        prepare(box, MONOMER, ContactParams(gravity=100.0), RunParams(),
-                PrepareSettings(n_elements=6, max_time=200.0))
+        prepare(box, MONOMER, ContactParams(gravity=100.0, eta=0.0), RunParams(), settings)
     assert info.value.reason in ("escaped", "too_fast", "overlap")

@@ -192,16 +192,23 @@ def test_bad_detector_values_are_refused_by_key(key, value):
 
 
 def test_a_pile_with_no_watched_surface_says_so():
-    """40 dimers wall to wall in a 6.4-wide box: every surface grain is within a grain length
-    of a wall, so the surface detector watches nothing, and the result says why it found none."""
+    """40 dimers wall to wall in a 6.4-wide box: every surface grain is within 1.7 grain lengths
+    of a wall, so the surface detector watches nothing, and the result says why it found none.
+    Margins that leave no place for any grain (2 lengths: 2 x 2 x 1.6 > 6.4 - 2 r_g) are refused
+    before the tilt (issue 24)."""
     pk = prepare(Box(width=6.4, height=10.0), linear_nmer(2, 2 * R_G),
                  settings=PrepareSettings(method="lattice", n_elements=40), seed=0)
     dets = Detectors(DetectorSettings(wall_margin=2.0), R_G, pk.state)
     assert dets.surface.grains.size == 0 and dets.reason["surface"] == "no_surface_grains"
     res = tilt(pk, settings=TiltSettings(max_angle=20.0, detector=DetectorSettings(
-        wall_margin=2.0, record_all=False)))
+        wall_margin=1.7, record_all=False)))
     assert math.isnan(res.theta_s) and res.reason == "no_surface_grains"
     assert res.n_surface_grains == 0
+    with pytest.raises(ParameterError) as err:
+        tilt(pk, settings=TiltSettings(max_angle=20.0, detector=DetectorSettings(
+            wall_margin=2.0, record_all=False)))
+    assert (err.value.owner, err.value.name) == ("DetectorSettings", "wall_margin")
+    assert "<= 1.75 here" in str(err.value)
 
 
 def test_aqs_refuses_coulomb_plates():

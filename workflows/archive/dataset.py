@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,6 +54,22 @@ STATUS_ATTRS = {
     "case_id": {"long_name": "case identity (sha256 of its resolved parameters and code)"},
     "stage_id": {"long_name": "identity of the case's preparation stage (packing)"},
 }
+
+
+def names_in_use(result_names: Iterable[str], result_dims: Iterable[str]) -> dict[str, str]:
+    """The variable and dimension names an archive holds besides its grid's, with what each is
+    (the study refuses a zip group of one of these names before any work).
+
+    Args:
+        result_names: the protocol's result variables (``Protocol.result_names``).
+        result_dims: the dimensions of its array results (``Protocol.result_dims``).
+    """
+    out = dict.fromkeys(ALWAYS, "a variable of every archive")
+    out.update(dict.fromkeys(result_dims, "a dimension of the results"))
+    for name in (*result_names, "sample_time"):
+        out.setdefault(name, "a result variable")
+        out.setdefault(f"result_{name}", "a result variable")  # build_dataset's rename
+    return out
 
 
 def param_attrs(p: Param) -> dict[str, str]:

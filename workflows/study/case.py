@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import engine
+from engine.params import check_range
 
 from ..protocols import Protocol
 from .schema import Schema
@@ -200,8 +201,10 @@ def build_spec(values: Mapping[str, Any], schema: Schema, check: bool = True) ->
         raise KeyRefused("scene.aspect", "an integer >= 1 (elements per grain)")
     spacing = groups["shape"]["spacing"]
     spacing = 2.0 * contact.radius if spacing is None else float(spacing)
-    if not spacing > 0:
-        raise KeyRefused("scene.spacing", "> 0")
+    try:  # a length like the engine's: in the magnitude range
+        check_range("Shape", "spacing", spacing, 0.0, open_low=True)
+    except engine.ParameterError as e:
+        raise KeyRefused("scene.spacing", e.allowed_text) from e
     seed = groups["seed"]["seed"]
     if seed < 0:
         raise KeyRefused("scene.seed", "an integer >= 0")
@@ -213,12 +216,43 @@ def build_spec(values: Mapping[str, Any], schema: Schema, check: bool = True) ->
     spec = CaseSpec(proto, box, int(n), spacing, contact, run, prep, int(seed), settings,
                     structure)
     if check:
-        check_spec(spec)
+        check_spec(spec, paths)
     return spec
 
 
-def check_spec(o: CaseSpec) -> None:
-    """Checks that involve several keys, before any work (SPEC §1 time step, §2 scenes).
+def _owners(o: CaseSpec) -> dict[str, str]:
+    """Engine class name → the target of its fields in the schema ('box', 'protocol.detector')."""
+    out = {"Box": "box", "ContactParams": "contact", "RunParams": "run",
+           "PrepareSettings": "prepare"}
+    if o.settings is not None:
+        out[type(o.settings).__name__] = "protocol"
+        for f in dataclasses.fields(o.settings):
+            v = getattr(o.settings, f.name)
+            if dataclasses.is_dataclass(v):
+                out.setdefault(type(v).__name__, f"protocol.{f.name}")
+    return out
+
+
+def _engine_check(o: CaseSpec, paths: Mapping[str, Mapping[str, str]], check: Any,
+                  *args: Any) -> None:
+    """Run an engine check; its ParameterError becomes a KeyRefused naming the study key of
+    the field it names (an unknown field: the error as it is)."""
+    try:
+        check(*args)
+    except engine.ParameterError as e:
+        path = paths.get(_owners(o).get(e.owner, ""), {}).get(e.name)
+        if path is None:
+            raise
+        raise KeyRefused(path, e.allowed_text) from e
+
+
+def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
+    """Checks that involve several keys, before any work (SPEC §1 time step, §2 scenes, and
+    the engine's checks of what cannot work: ``engine.check_preparation``, ``check_tilt``).
+
+    Args:
+        o: the case.
+        paths: schema target → engine field → study key (``_groups``).
 
     Raises:
         KeyRefused: naming the key to change.
@@ -277,4 +311,7 @@ def check_spec(o: CaseSpec) -> None:
             )
         if o.prepare.n_elements < o.aspect:
             raise KeyRefused("scene.n_elements", f">= aspect = {o.aspect} (one grain)")
+    _engine_check(o, paths, engine.check_preparation, o.box, o.contact, o.run, o.prepare)
+    if isinstance(o.settings, engine.TiltSettings):
+        _engine_check(o, paths, engine.check_tilt, o.settings, o.contact, o.box, o.shape)
 

@@ -26,18 +26,26 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ..archive.dataset import names_in_use
 from . import identity
 from .case import CaseSpec, KeyRefused, build_spec
 from .errors import StudyError
-from .schema import MISSING, Schema
+from .schema import INT64, INT64_TEXT, MISSING, Schema
 
 RANGE_KEYS = frozenset({"start", "stop", "num", "step", "scale"})
+# a zip group names a netCDF dimension and a --where/--mean-over axis: netCDF refuses '/',
+# control characters, trailing spaces, a first character other than a letter, digit or '_'
+# ("$x^$", "-x") and more than 255 bytes; '=' and ',' would split a --where item
+GROUP_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,254}")
+GROUP_NAME_TEXT = ("a name of letters, digits, '_' and '-', not starting with '-', at most 255 "
+                   "characters (it names a netCDF dimension and a --where axis)")
 SEED_PATH = "scene.seed"
 SIG_DIGITS = 12
 
@@ -196,6 +204,10 @@ def _range(
         if not (isinstance(start, int) and isinstance(num, int) and num >= 1 and start >= 0):
             errors.append(StudyError(file, key, spec, "{start >= 0, num >= 1} integers"))
             return None
+        if start + num - 1 > INT64[1]:
+            errors.append(StudyError(file, key, spec, "{start >= 0, num >= 1} integers, "
+                                     "start + num - 1 <= 2^63 - 1 (the archive's int64)"))
+            return None
         return range(start, start + num)
     if "start" not in spec or "stop" not in spec or ("num" in spec) == ("step" in spec):
         errors.append(StudyError(file, key, spec, "{start, stop, num[, scale]} or "
@@ -233,6 +245,9 @@ def _range(
                                      "integer key)"))
             return None
         vals = [round(v) for v in vals]
+        if not all(INT64[0] <= v <= INT64[1] for v in vals):
+            errors.append(StudyError(file, key, spec, f"a range of {INT64_TEXT}"))
+            return None
     if len(set(vals)) != len(vals):
         errors.append(StudyError(file, key, spec, "a range of distinct values"))
         return None
@@ -252,6 +267,22 @@ def _flatten(spec: Mapping[str, Any], prefix: str, schema: Schema) -> list[tuple
         else:
             out.append((name, v))
     return out
+
+
+def _group_name_problem(group: str, schema: Schema) -> str | None:
+    """Why a zip group cannot be called ``group`` (None: it can): a name netCDF or the query
+    options refuse, or one the archive already uses for a variable, a result dimension or a
+    parameter (``[grid.zip.seed]`` of two box sizes read as a seed scatter)."""
+    if not GROUP_NAME.fullmatch(group):
+        return GROUP_NAME_TEXT
+    used = names_in_use(schema.result_names, schema.protocol.result_dims())
+    for p in schema.params.values():
+        if p.table not in ("study", "outputs"):
+            for name in (p.path, schema.dim_name(p.path), p.name):
+                used.setdefault(name, f"the parameter {schema.short_names().get(name, p.path)}")
+    if group in used:
+        return f"a name the archive does not use already ({group!r} is {used[group]})"
+    return None
 
 
 def parse_grid(
@@ -282,6 +313,10 @@ def parse_grid(
                 continue
             for group, members_raw in spec.items():
                 gkey = f"grid.zip.{group}"
+                why = _group_name_problem(group, schema)
+                if why is not None:
+                    errors.append(StudyError(file, gkey, group, why))
+                    continue
                 if not isinstance(members_raw, dict) or len(members_raw) < 2:
                     errors.append(StudyError(file, gkey, members_raw,
                                              "a table of two or more parameters to zip"))

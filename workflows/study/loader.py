@@ -129,6 +129,12 @@ def _check_tables(file: str, raw: Mapping[str, Any], errors: list[StudyError]) -
             errors.append(StudyError(file, k, v, f"a table [{k}]"))
 
 
+# a study name names its default archive runs/<name>.nc, written through the temporary file
+# .<name>.nc.<pid>.tmp (archive.dataset.write_archive): 16 bytes besides the name with a pid of
+# up to 7 digits (Linux pid_max <= 2^22), and a file name holds 255 bytes
+STUDY_NAME_MAX = 255 - len("..nc..tmp") - 7
+
+
 def check_values(
     file: str, raw: Mapping[str, Any], schema: Schema, errors: list[StudyError]
 ) -> dict[str, Any]:
@@ -170,6 +176,11 @@ def check_values(
     if isinstance(name, str) and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
         errors.append(StudyError(file, "study.name", name,
                                  "letters, digits, '_', '-', '.' (it names files)"))
+    elif isinstance(name, str) and len(name) > STUDY_NAME_MAX:
+        errors.append(StudyError(file, "study.name", name,
+                                 f"at most {STUDY_NAME_MAX} characters (it names the archive "
+                                 "runs/<name>.nc, whose temporary file .<name>.nc.<pid>.tmp "
+                                 "must fit a file name of 255 bytes)"))
     return values
 
 

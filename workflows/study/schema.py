@@ -47,6 +47,9 @@ from ..protocols import Protocol
 from .errors import StudyError, format_value
 
 MISSING = StudyError.MISSING
+# integers the archive holds: netCDF int64 (seed 2^64 ran every case and then wrote no archive)
+INT64 = (-(2**63), 2**63 - 1)
+INT64_TEXT = "an integer in [-2^63, 2^63 - 1] (the archive's int64)"
 TABLES: tuple[str, ...] = ("study", "scene", "model", "protocol", "outputs", "grid")
 # scene/model keys that are not engine dataclass fields
 RUN_EXCLUDED = ("parallel",)
@@ -125,6 +128,8 @@ class Param:
         if k == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise TypeError(self.describe_type())
+            if not INT64[0] <= value <= INT64[1]:
+                raise TypeError(INT64_TEXT)
             return int(value)
         if k == "str":
             if not isinstance(value, str):

@@ -131,7 +131,7 @@ def test_workflow_owned_keys():
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\naspect = 0")) == \
         "s.toml: scene.aspect = 0 — allowed: an integer >= 1 (elements per grain)"
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\nspacing = -0.8")) == \
-        "s.toml: scene.spacing = -0.8 — allowed: > 0"
+        "s.toml: scene.spacing = -0.8 — allowed: [1e-12, 1e+12]"
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\nseed = -1")) == \
         "s.toml: scene.seed = -1 — allowed: an integer >= 0"
 
@@ -142,8 +142,8 @@ def test_combination_refused_by_the_engine_names_the_key_it_blames():
     assert one(text) == "s.toml: protocol.windows = [10.0, 50.0] — allowed: times in [0, " \
                         "duration)"
     box = BASE.replace("width = 10.0", "width = 10.0\ninner_width = 12.0")
-    assert one(box) == ("s.toml: scene.inner_width = 12.0 — allowed: 0 < inner_width <= width "
-                        "= 10, or None")
+    assert one(box) == ("s.toml: scene.inner_width = 12.0 — allowed: [1e-12, width = 10], "
+                        "or None")
 
 
 def test_step_beyond_the_stability_limit():
@@ -244,8 +244,8 @@ def test_unknown_output_variable():
     ("[grid.zip.a]\nk_g = [1.0, 2.0]\ngamma = [1.0]", "s.toml: grid.zip.a = {k_g = 2, gamma "
      "= 1} — allowed: zipped axes of equal length"),
     ("aspect = [1, 2]\n[grid.zip.aspect]\nk_g = [1.0, 2.0]\ngamma = [1.0, 2.0]",
-     "s.toml: grid.zip.aspect = (missing) — allowed: a dimension name not used by grid.aspect "
-     "('aspect')"),
+     "s.toml: grid.zip.aspect = \"aspect\" — allowed: a name the archive does not use already "
+     "('aspect' is the parameter scene.aspect)"),
 ])
 def test_grid_errors(grid, expected):
     assert one(BASE + "[grid]\n" + grid + "\n") == expected
