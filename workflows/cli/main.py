@@ -29,10 +29,15 @@ from ..study.errors import StudyErrors
 if TYPE_CHECKING:  # annotations only: the loader imports the engine (see above)
     from ..study.loader import Study
 
-def _study(path: str, overrides: Sequence[str], max_cases: int | None = None) -> Study:
+def _study(args: argparse.Namespace) -> Study:
+    """The command's study (``args.study``, ``--set``, ``--max-cases``); its notes (a file value
+    a grid axis replaces) on stderr."""
     from ..study.loader import DEFAULT_MAX_CASES, load_study
 
-    return load_study(path, overrides, max_cases=max_cases or DEFAULT_MAX_CASES)
+    study = load_study(args.study, args.overrides, max_cases=args.max_cases or DEFAULT_MAX_CASES)
+    for note in study.notes:
+        print(f"repose {args.command}: note: {note}", file=sys.stderr)
+    return study
 
 
 def _add_max_cases(p: argparse.ArgumentParser) -> None:
@@ -105,7 +110,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not args.study:
         print("repose validate: a study file is needed (or --schema PROTOCOL)", file=sys.stderr)
         return 2
-    study = _study(args.study, args.overrides, args.max_cases)
+    study = _study(args)
     axes = " × ".join(f"{a.dim} ({a.size})" for a in study.grid.axes) or "(none: one case)"
     print(f"{study.file}: study '{study.name}', protocol {study.protocol.name}")
     print(f"axes: {axes}")
@@ -199,7 +204,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGINT, _interrupt)
 
-    study = _study(args.study, args.overrides, args.max_cases)
+    study = _study(args)
     archive = Path(args.output) if args.output else _default_archive(study)
     stream = None if args.quiet else sys.stderr
     summary = run_study(

@@ -78,7 +78,7 @@ def locate(archive: str | Path, where: Mapping[str, str], store: str | Path | No
                          "repose run (they keep the study they ran)")
     overrides = [o for o in str(full.attrs.get("study_overrides", "")).split("\n") if o]
     study = loads_study(str(text), file=str(full.attrs.get("study_file", archive)),
-                        overrides=overrides)
+                        overrides=overrides, as_archived=True)
     index = _grid_index(full, select(full, where), study.grid.dims)
     case = next(c for c in study.cases if c.index == index)
     archived = str(np.asarray(full["case_id"].values)[index]) if index else str(

@@ -25,8 +25,8 @@ from typing import Any
 from .. import protocols
 from ..protocols import Protocol
 from .case import KeyRefused, build_spec
-from .errors import StudyError, StudyErrors
-from .grid import Case, Grid, check_cases, expand, parse_grid
+from .errors import StudyError, StudyErrors, format_value
+from .grid import RANGE_KEYS, Case, Grid, check_cases, expand, parse_grid
 from .schema import MISSING, TABLES, Schema, build_schema, flatten_table
 
 
@@ -46,6 +46,8 @@ class Study:
         grid: the axes.
         cases: the expanded cases, grid order, each with its CaseSpec and identity.
         raw: the parsed TOML after overrides.
+        notes: what the user should know but is not an error, one line each (a file value a
+            grid axis replaces); ``repose validate`` and ``run`` print them.
     """
 
     file: str
@@ -59,6 +61,7 @@ class Study:
     grid: Grid
     cases: tuple[Case, ...]
     raw: Mapping[str, Any] = field(repr=False)
+    notes: tuple[str, ...] = ()
 
     @property
     def n_cases(self) -> int:
@@ -99,8 +102,17 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     return parts, value
 
 
-def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Return a copy of the parsed TOML with each 'KEY=VALUE' override set."""
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[str],
+                    errors: list[StudyError] | None = None, file: str = "<string>"
+                    ) -> dict[str, Any]:
+    """Return a copy of the parsed TOML with each 'KEY=VALUE' override set.
+
+    A table value where the file has a table (``--set 'scene={width = 20}'``) would replace the
+    whole table, its other keys falling back to their defaults: refused (appended to ``errors``)
+    and not applied; without ``errors`` it replaces the table (what runs before issue 24 did,
+    for ``loads_study(as_archived=True)``). A range table of a grid axis is a value, and
+    replaces the axis.
+    """
     out = copy.deepcopy(raw)
     for item in overrides:
         parts, value = parse_override(item)
@@ -111,11 +123,42 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
                 nxt = {}
                 node[p] = nxt
             node = nxt
+        old = node.get(parts[-1])
+        if (errors is not None and isinstance(value, dict) and isinstance(old, dict)
+                and not (old and set(old) <= RANGE_KEYS)):
+            key = ".".join(parts)
+            errors.append(StudyError(
+                file, key, value, f"one key at a time (--set {key}.KEY=VALUE): a table "
+                f"value would replace the whole [{key}] table, its other keys falling back "
+                "to their defaults"))
+            continue
         if parts[0] == "grid" and len(parts) == 2:
             # a grid axis may be written as a nested table (grid.model.k_g); replace it
             node.pop(parts[1].split(".", 1)[0], None) if "." in parts[1] else None
         node[parts[-1]] = value
     return out
+
+
+def _check_vanished(file: str, raw: Mapping[str, Any], values: Mapping[str, Any], grid: Grid,
+                    schema: Schema, set_paths: set[str], errors: list[StudyError]
+                    ) -> list[str]:
+    """Values given for keys a grid axis varies, which the axis replaces in every case: a
+    ``--set`` of one is refused (what it asked for would not happen), a value in the file is
+    reported. Returns the notes, one line each, in the errors' format."""
+    varied = {p: a.key + (f".{schema.dim_name(p)}" if a.zipped else "")
+              for a in grid.axes for p in a.paths}
+    notes = []
+    for path in schema.params:
+        if path not in varied or not _is_given(raw, path, schema):
+            continue
+        axis, value = varied[path], values.get(path, MISSING)
+        if path in set_paths:
+            errors.append(StudyError(file, path, value, f"no value here: {axis} varies it (set "
+                                     f"the axis: --set {axis}=[…])"))
+        else:
+            notes.append(f"{file}: {path} = {format_value(value)} — not used: {axis} varies "
+                         "it (every case takes the axis' value)")
+    return notes
 
 
 def _check_tables(file: str, raw: Mapping[str, Any], errors: list[StudyError]) -> None:
@@ -307,17 +350,23 @@ def _too_many(file: str, grid: Grid, values: Mapping[str, Any], schema: Schema,
 
 
 def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = (),
-                max_cases: int = DEFAULT_MAX_CASES) -> Study:
-    """``load_study`` on the text of a study file."""
+                max_cases: int = DEFAULT_MAX_CASES, as_archived: bool = False) -> Study:
+    """``load_study`` on the text of a study file.
+
+    Args:
+        as_archived: the study text and overrides an archive keeps (``repose export``): a
+            value its grid replaces and a ``--set`` of a whole table are taken as the run took
+            them (archives written before issue 24 may hold them), not refused.
+    """
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise StudyErrors([StudyError(file, "(syntax)", MISSING, f"valid TOML ({e})")]) from e
+    errors: list[StudyError] = []
     try:
-        raw = apply_overrides(raw, overrides)
+        raw = apply_overrides(raw, overrides, None if as_archived else errors, file)
     except ValueError as e:
         raise StudyErrors([StudyError(file, "--set", MISSING, f"KEY=VALUE ({e})")]) from e
-    errors: list[StudyError] = []
     _check_tables(file, raw, errors)
     study_t = raw.get("study", {}) if isinstance(raw.get("study"), dict) else {}
     protocol = study_t.get("protocol", MISSING)
@@ -337,6 +386,10 @@ def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = ()
     check_objects(file, values, schema, given, errors, combined=not errors)
     grid_raw = raw.get("grid", {})
     grid = parse_grid(file, grid_raw if isinstance(grid_raw, dict) else {}, schema, errors)
+    notes: list[str] = []
+    if not as_archived:
+        set_paths = {".".join(parse_override(o)[0]) for o in overrides}
+        notes = _check_vanished(file, raw, values, grid, schema, set_paths, errors)
     if errors:
         raise StudyErrors(errors)
     if grid.n_cases > max_cases:
@@ -349,7 +402,7 @@ def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = ()
         file=file, text=text, overrides=tuple(overrides), name=values["study.name"],
         description=values["study.description"], protocol=schema.protocol, schema=schema,
         base={k: v for k, v in values.items() if not k.startswith("study.")}, grid=grid,
-        cases=tuple(cases), raw=raw,
+        cases=tuple(cases), raw=raw, notes=tuple(notes),
     )
 
 
