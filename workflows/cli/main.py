@@ -65,6 +65,58 @@ def _positive_int(text: str) -> int:
     return _count(text, 1)
 
 
+def _alpha(text: str) -> float:
+    """--alpha: a significance level in (0, 1) (5 read p = 0.13 as "confident yes")."""
+    allowed = f"{text}: allowed: a significance level in (0, 1) (e.g. 0.01)"
+    try:
+        alpha = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not 0.0 < alpha < 1.0:  # (nan is not)
+        raise argparse.ArgumentTypeError(allowed)
+    return alpha
+
+
+def _tolerance(text: str) -> float:
+    """--tol of convergence: a finite number > 0."""
+    allowed = (f"{text}: allowed: a finite number > 0 (the largest |paired change| in the "
+               "variable's units)")
+    try:
+        tol = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not (math.isfinite(tol) and tol > 0.0):
+        raise argparse.ArgumentTypeError(allowed)
+    return tol
+
+
+def _chain(text: str) -> list[int]:
+    """--chain of convergence: level indices, comma-separated."""
+    allowed = (f"{text!r}: allowed: two or more level indices >= 0, comma-separated, coarse to "
+               "fine (e.g. 0,1,2)")
+    try:
+        chain = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if len(chain) < 2 or min(chain) < 0:
+        raise argparse.ArgumentTypeError(allowed)
+    return chain
+
+
+def _level_value(text: str) -> tuple[Any, float]:
+    """--ref LEVEL=VALUE: (level, value); an integer level is an int (aspect = 2)."""
+    allowed = f"{text!r}: allowed: LEVEL=VALUE with a number VALUE (e.g. 2=40)"
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(allowed)
+    return (int(key) if key.lstrip("-").isdigit() else key), number
+
+
 def _add_set(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the study by its dotted key (TOML value, e.g. "
@@ -78,6 +130,8 @@ def _default_archive(study: Study) -> Path:
 def _human_time(seconds: float) -> str:
     if not math.isfinite(seconds):
         return "?"
+    if seconds < 10:  # "0 s" read as no time at all
+        return f"{seconds:.2g} s"
     if seconds < 120:
         return f"{seconds:.0f} s"
     if seconds < 7200:
@@ -118,11 +172,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(f"{study.n_cases} cases" + (f" ({n_unique} distinct)" if n_unique != study.n_cases
                                       else ""))
     stages = study.stage_ids
-    prep = proto = 0.0
+    prep = proto = longest = 0.0
     seen: set[str] = set()
     for c in study.cases:
         a, b = c.spec.element_steps()
         proto += b
+        longest = max(longest, a + b)
         if c.stage_id not in seen:
             seen.add(c.stage_id)
             prep += a
@@ -143,8 +198,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
           "after preparation)")
     if done:
         print(f"{len(done)} of {n_unique} cases already finished in {store_root}")
+    # no case is shared between workers: the time is never below the longest case's (1000
+    # workers gave "<= 0 s"), as in study.estimate
+    bound = max(total / workers, longest) / rate
     print(f"estimated cost: <= {total:.3g} element-steps (preparations {prep:.3g}, "
-          f"{study.protocol.name} {proto:.3g}); <= {_human_time(total / rate / workers)} on "
+          f"{study.protocol.name} {proto:.3g}); <= {_human_time(bound)} on "
           f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
           "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
     est = estimate([(c.case_id, c.stage_id, c.spec) for c in study.cases], calibration,
@@ -471,20 +529,20 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     from ..archive.query import select
 
     ds = select(_open(args), _where(args.where))
-    chain = [int(x) for x in args.chain.split(",")]
     for var in args.var or ["theta_s"]:
-        cells = convergence(ds, var, args.axis, chain, args.tol)
+        cells = convergence(ds, var, args.axis, args.chain, args.tol)
         print(format_convergence(cells, ds, var, args.axis, args.tol))
     return 0
 
 
-def _reference(refs: list[str] | None, paper: bool, var: str) -> dict[Any, float] | None:
-    """Reference values from ``--ref LEVEL=VALUE`` options, or the paper's for ``var``."""
+def _reference(refs: list[tuple[Any, float]] | None, paper: bool,
+               var: str) -> dict[Any, float] | None:
+    """Reference values from ``--ref LEVEL=VALUE`` options (``_level_value``), or the paper's
+    for ``var``."""
     from ..analysis.reference import PAPER_TABLE1
 
     if refs:
-        return {int(k) if k.lstrip("-").isdigit() else k: float(v)
-                for k, v in (r.split("=", 1) for r in refs)}
+        return dict(refs)
     if not paper:
         return None
     if var not in PAPER_TABLE1:
@@ -587,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--y", required=True, help="axis along y")
         else:
             k.add_argument("--hue", help="one line per value of this axis")
-            k.add_argument("--ref", action="append", metavar="X=VALUE",
+            k.add_argument("--ref", action="append", metavar="X=VALUE", type=_level_value,
                            help="reference values drawn as stars")
             k.add_argument("--paper", action="store_true",
                            help="draw the paper's Table I values of the variable as stars")
@@ -702,7 +760,8 @@ def build_parser() -> argparse.ArgumentParser:
     od.add_argument("archive")
     od.add_argument("--var", default="theta_s", help="variable (default theta_s)")
     od.add_argument("--axis", default="aspect", help="levels compared (default aspect)")
-    od.add_argument("--alpha", type=float, default=0.01, help="family-wise level per cell")
+    od.add_argument("--alpha", type=_alpha, default=0.01,
+                    help="family-wise level per cell, in (0, 1) (default 0.01)")
     od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     od.set_defaults(func=cmd_ordering)
 
@@ -711,10 +770,11 @@ def build_parser() -> argparse.ArgumentParser:
     cv.add_argument("archive")
     cv.add_argument("--var", action="append", help="variable (default theta_s; repeatable)")
     cv.add_argument("--axis", required=True, help="refinement axis, e.g. a zipped 'tilt' axis")
-    cv.add_argument("--chain", required=True,
+    cv.add_argument("--chain", required=True, type=_chain,
                     help="level indices along the axis, coarse to fine, e.g. 0,1,2,3")
-    cv.add_argument("--tol", type=float, required=True,
-                    help="largest |paired change| of the last pair that counts as converged")
+    cv.add_argument("--tol", type=_tolerance, required=True,
+                    help="largest |paired change| of the last pair that counts as converged "
+                         "(> 0)")
     cv.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     cv.set_defaults(func=cmd_convergence)
 
@@ -725,7 +785,7 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--axis", default="aspect", help="levels (default aspect)")
     rf.add_argument("--key", help="coordinate along the axis that indexes the reference "
                                   "(e.g. aspect on a zipped axis)")
-    rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE",
+    rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE", type=_level_value,
                     help="reference values (default: Table I of the paper for theta_s, p_d)")
     rf.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     rf.set_defaults(func=cmd_reference)
@@ -734,7 +794,8 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("archive")
     rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
     rb.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
-    rb.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
+    rb.add_argument("--alpha", type=_alpha, default=0.05,
+                    help="significance level, in (0, 1) (default 0.05)")
     rb.add_argument("--format", choices=("table", "json"), default="table")
     rb.set_defaults(func=cmd_robustness)
 

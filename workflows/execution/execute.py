@@ -339,7 +339,10 @@ def run_study(
     started = provenance.now()
     store = Store(store_root or default_store(archive_path))
     corrupt: list[CorruptRecord] = []
-    todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
+    # --archive-only runs nothing, whatever --no-resume or --retry-failed say: count what the
+    # store holds (it said "0 already in store" while it archived every case)
+    todo, n_reused = _todo(study, store, resume or archive_only,
+                           retry_failed and not archive_only, corrupt)
     if archive_only:
         todo = []
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)

@@ -15,7 +15,9 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -316,7 +318,7 @@ def load_study(
     """
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = _read_bounded(Path(path)).decode("utf-8")
     except OSError as e:
         raise StudyErrors([StudyError(file, "(file)", MISSING, f"a readable file ({e})")]) from e
     except UnicodeDecodeError as e:
@@ -325,6 +327,37 @@ def load_study(
             f"a UTF-8 text file (byte {e.object[e.start:e.start + 1]!r} at offset {e.start} "
             "is not UTF-8)")]) from e
     return loads_study(text, file=file, overrides=overrides, max_cases=max_cases)
+
+
+STUDY_FILE_MAX = 1 << 20
+"""Largest study file read, in bytes (1 MiB; the repository's largest is about 3 kB): a path
+to a device (a symlink to /dev/zero) or a huge file is refused, not read until memory is gone."""
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a named pipe"),
+          (stat.S_ISSOCK, "a socket"))
+
+
+def _read_bounded(path: Path) -> bytes:
+    """The bytes of a regular file of at most ``STUDY_FILE_MAX`` bytes, checked before it is
+    opened (a named pipe would block the open) and while it is read (a file that grows).
+
+    Raises:
+        StudyErrors: not a regular file, or too large.
+        OSError: unreadable.
+    """
+    allowed = f"a regular file of at most {STUDY_FILE_MAX >> 20} MiB"
+    st = os.stat(path)  # follows symlinks: the file a link names is what would be read
+    if not stat.S_ISREG(st.st_mode):
+        kind = next((k for test, k in _KINDS if test(st.st_mode)), "not a regular file")
+        raise StudyErrors([StudyError(str(path), "(file)", MISSING,
+                                      f"{allowed} (this one is {kind})")])
+    with open(path, "rb") as fh:
+        data = fh.read(STUDY_FILE_MAX + 1)
+    if len(data) > STUDY_FILE_MAX:
+        size = max(st.st_size, len(data))
+        raise StudyErrors([StudyError(str(path), "(file)", MISSING,
+                                      f"{allowed} (this one: {size} bytes)")])
+    return data
 
 
 def _too_many(file: str, grid: Grid, values: Mapping[str, Any], schema: Schema,
@@ -351,13 +384,15 @@ def _too_many(file: str, grid: Grid, values: Mapping[str, Any], schema: Schema,
 
 def loads_study(text: str, file: str = "<string>", overrides: Sequence[str] = (),
                 max_cases: int = DEFAULT_MAX_CASES, as_archived: bool = False) -> Study:
-    """``load_study`` on the text of a study file.
+    """``load_study`` on the text of a study file (a leading UTF-8 byte-order mark, as some
+    editors write, is dropped).
 
     Args:
         as_archived: the study text and overrides an archive keeps (``repose export``): a
             value its grid replaces and a ``--set`` of a whole table are taken as the run took
             them (archives written before issue 24 may hold them), not refused.
     """
+    text = text.removeprefix("\ufeff")
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -152,7 +152,7 @@ def test_validate_says_whether_its_expected_time_is_calibrated(tmp_path, tiny):
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.startswith("expected time:"))
     # the same bounds, four new cases: 4 x (0.1 + 0.5) s on one worker
-    assert line.startswith("expected time: 2 s on 1 workers for the 4 cases and 4 packings")
+    assert line.startswith("expected time: 2.4 s on 1 workers for the 4 cases and 4 packings")
     assert "calibrated from 4 records of the store (lattice: 4 stages" in line
     r = repose_cli("validate", str(TINY), "--store", str(store))
     assert "expected time: nothing to run" in r.stdout
