@@ -116,9 +116,11 @@ def skip_rebuild(steps: int, reps: int) -> dict[str, Any]:
 
 
 def with_distant_dimer(state: Any) -> Any:
-    """The same monomer state plus one dimer resting on three lining elements 1000 away.
+    """The same monomer state plus one dimer resting on four lining elements 1000 above it.
 
-    The dimer touches nothing of the scene, so the monomers' motion is the same; but the scene is
+    Above the open top, not beside the box: an element beyond a side wall is outside the box,
+    which stops a run as unstable ('escaped'). The dimer touches nothing of the scene, so the
+    monomers' motion is the same; but the scene is
     no longer all single elements, which sends every grain through the general per-grain loop
     (branch on grain size) instead of the all-monomer loop the kernels pick by themselves.
     """
@@ -129,10 +131,10 @@ def with_distant_dimer(state: Any) -> Any:
         raise ValueError("with_distant_dimer: the scene must be all monomers")
     mono, dimer = linear_nmer(1, 0.8), linear_nmer(2, 0.8)
     y0 = float(np.sqrt(0.8**2 - 0.4**2))  # resting in the pockets of a lining at spacing 0.8
-    far = np.array([[1000.0 + 0.8 * k, 0.0] for k in range(4)])
+    far = np.array([[4.0 + 0.8 * k, 1000.0] for k in range(4)])
     walls = np.concatenate([state.pos[n:], far])
     wall_id = np.concatenate([state.wall_id, np.zeros(4, dtype=np.int64)])
-    coms = np.concatenate([state.com, [[1001.2, y0]]])
+    coms = np.concatenate([state.com, [[5.2, 1000.0 + y0]]])
     st = build_state([mono] * n + [dimer], coms, np.zeros(n + 1), walls, wall_id, 1.0, 0.4,
                      state.planes)
     for name in ("com_vel", "acc"):
