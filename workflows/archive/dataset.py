@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..execution.records import Record
+from ..study.names import RESULT_PREFIX, SAMPLE_TIME, STATUS_VARIABLES
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
     from ..study.loader import Study
@@ -47,29 +48,13 @@ DIM_NAMES = {
     "xy": "vector component (0: x, 1: y)",
 }
 CF_ATTRS = ("units", "units_model", "long_name")  # copied from the engine's field metadata
-ALWAYS = ("status", "status_reason", "case_id", "stage_id")
+ALWAYS = STATUS_VARIABLES
 STATUS_ATTRS = {
     "status": {"long_name": "case outcome: ok, failed, unstable or missing"},
     "status_reason": {"long_name": "why a case is not ok (empty when ok)"},
     "case_id": {"long_name": "case identity (sha256 of its resolved parameters and code)"},
     "stage_id": {"long_name": "identity of the case's preparation stage (packing)"},
 }
-
-
-def names_in_use(result_names: Iterable[str], result_dims: Iterable[str]) -> dict[str, str]:
-    """The variable and dimension names an archive holds besides its grid's, with what each is
-    (the study refuses a zip group of one of these names before any work).
-
-    Args:
-        result_names: the protocol's result variables (``Protocol.result_names``).
-        result_dims: the dimensions of its array results (``Protocol.result_dims``).
-    """
-    out = dict.fromkeys(ALWAYS, "a variable of every archive")
-    out.update(dict.fromkeys(result_dims, "a dimension of the results"))
-    for name in (*result_names, "sample_time"):
-        out.setdefault(name, "a result variable")
-        out.setdefault(f"result_{name}", "a result variable")  # build_dataset's rename
-    return out
 
 
 def param_attrs(p: Param) -> dict[str, str]:
@@ -172,9 +157,9 @@ def build_dataset(
         values = [(c.index, records[c.case_id].values.get(name)) for c in cases
                   if c.case_id in records]
         is_text = any(isinstance(v, str) for _, v in values)
-        out_name = name if name not in taken else f"result_{name}"
+        out_name = name if name not in taken else RESULT_PREFIX + name
         if out_name == "time":
-            out_name = "sample_time"
+            out_name = SAMPLE_TIME
         if is_text:
             arr = np.full(shape, "", dtype=object)
             for idx, v in values:

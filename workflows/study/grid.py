@@ -26,26 +26,19 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import re
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..archive.dataset import names_in_use
 from . import identity
 from .case import CaseSpec, KeyRefused, build_spec
 from .errors import StudyError
+from .names import group_name_problem, names_in_use
 from .schema import INT64, INT64_TEXT, MISSING, Schema
 
 RANGE_KEYS = frozenset({"start", "stop", "num", "step", "scale"})
-# a zip group names a netCDF dimension and a --where/--mean-over axis: netCDF refuses '/',
-# control characters, trailing spaces, a first character other than a letter, digit or '_'
-# ("$x^$", "-x") and more than 255 bytes; '=' and ',' would split a --where item
-GROUP_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,254}")
-GROUP_NAME_TEXT = ("a name of letters, digits, '_' and '-', not starting with '-', at most 255 "
-                   "characters (it names a netCDF dimension and a --where axis)")
 SEED_PATH = "scene.seed"
 SIG_DIGITS = 12
 
@@ -269,20 +262,16 @@ def _flatten(spec: Mapping[str, Any], prefix: str, schema: Schema) -> list[tuple
     return out
 
 
-def _group_name_problem(group: str, schema: Schema) -> str | None:
-    """Why a zip group cannot be called ``group`` (None: it can): a name netCDF or the query
-    options refuse, or one the archive already uses for a variable, a result dimension or a
-    parameter (``[grid.zip.seed]`` of two box sizes read as a seed scatter)."""
-    if not GROUP_NAME.fullmatch(group):
-        return GROUP_NAME_TEXT
+def _names_in_use(schema: Schema) -> dict[str, str]:
+    """Every name an archive of this schema holds besides its zip groups' (``names``), the
+    parameters' included: a group named after one (``seed``) would read as that parameter."""
     used = names_in_use(schema.result_names, schema.protocol.result_dims())
+    short = schema.short_names()
     for p in schema.params.values():
         if p.table not in ("study", "outputs"):
             for name in (p.path, schema.dim_name(p.path), p.name):
-                used.setdefault(name, f"the parameter {schema.short_names().get(name, p.path)}")
-    if group in used:
-        return f"a name the archive does not use already ({group!r} is {used[group]})"
-    return None
+                used.setdefault(name, f"the parameter {short.get(name, p.path)}")
+    return used
 
 
 def parse_grid(
@@ -291,6 +280,7 @@ def parse_grid(
     """Read the [grid] table (see the module docstring); append a StudyError per problem."""
     axes: list[Axis] = []
     seen: dict[str, str] = {}
+    in_use = _names_in_use(schema)
 
     def resolve(key: str, shown: str, spec: Any) -> str | None:
         path, why = schema.resolve_key(key)
@@ -313,7 +303,7 @@ def parse_grid(
                 continue
             for group, members_raw in spec.items():
                 gkey = f"grid.zip.{group}"
-                why = _group_name_problem(group, schema)
+                why = group_name_problem(group, in_use)
                 if why is not None:
                     errors.append(StudyError(file, gkey, group, why))
                     continue
