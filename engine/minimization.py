@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from . import kernels
 from .errors import Unstable
 from .params import field_meta, param
-from .simulation import Simulation
+from .simulation import Simulation, check_contained
 from .state import State
 
 MINIMIZE_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "stuck", "stopped")
@@ -175,7 +175,8 @@ def minimize(
 
     Raises:
         ValueError: gravity is 0 (the tolerance is relative to the weight).
-        Unstable: non-finite positions or an overlap beyond the run's bound.
+        Unstable: non-finite positions, an overlap beyond the run's bound or an element
+            outside the box.
     """
     settings = settings or MinimizeSettings()
     contact = sim.contact
@@ -238,6 +239,8 @@ def minimize(
                 f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
                 "minimisation; k_g is too soft for the load",
             )
+        check_contained(s, iterations, f"gravity g = {contact.gravity:g}, k_g = {contact.k_g:g} "
+                        "(energy minimisation)")
         if status == kernels.CONVERGED:
             status_name = "converged"
             break

@@ -18,7 +18,9 @@ from import_graph import import_graph, package_names
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("engine", ("engine",)),
     ("study", ("workflows.study", "workflows.protocols")),
-    ("execution", ("workflows.execution",)),
+    # outputs: the guarded writer, over execution's store and errors (run_study writes the
+    # archive and its figure through it; the output stages write theirs)
+    ("execution", ("workflows.execution", "workflows.outputs")),
     ("archive", ("workflows.archive",)),
     ("analysis", ("workflows.analysis",)),
     ("output", ("workflows.plots", "workflows.report", "workflows.export")),

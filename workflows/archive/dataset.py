@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import outputs
 from ..execution.records import Record
+from ..study.names import RESULT_PREFIX, SAMPLE_TIME, STATUS_VARIABLES
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
     from ..study.loader import Study
@@ -47,7 +48,7 @@ DIM_NAMES = {
     "xy": "vector component (0: x, 1: y)",
 }
 CF_ATTRS = ("units", "units_model", "long_name")  # copied from the engine's field metadata
-ALWAYS = ("status", "status_reason", "case_id", "stage_id")
+ALWAYS = STATUS_VARIABLES
 STATUS_ATTRS = {
     "status": {"long_name": "case outcome: ok, failed, unstable or missing"},
     "status_reason": {"long_name": "why a case is not ok (empty when ok)"},
@@ -156,9 +157,9 @@ def build_dataset(
         values = [(c.index, records[c.case_id].values.get(name)) for c in cases
                   if c.case_id in records]
         is_text = any(isinstance(v, str) for _, v in values)
-        out_name = name if name not in taken else f"result_{name}"
+        out_name = name if name not in taken else RESULT_PREFIX + name
         if out_name == "time":
-            out_name = "sample_time"
+            out_name = SAMPLE_TIME
         if is_text:
             arr = np.full(shape, "", dtype=object)
             for idx, v in values:

@@ -412,7 +412,10 @@ def run_study(
     started = provenance.now()
     store = open_store(root, label)
     corrupt: list[CorruptRecord] = []
-    todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
+    # --archive-only runs nothing, whatever --no-resume or --retry-failed say: count what the
+    # store holds (it said "0 already in store" while it archived every case)
+    todo, n_reused = _todo(study, store, resume or archive_only,
+                           retry_failed and not archive_only, corrupt)
     if archive_only:
         todo = []
     if todo:
