@@ -201,12 +201,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     study = _study(args.study, args.overrides, args.max_cases)
     archive = Path(args.output) if args.output else _default_archive(study)
+    batch = _batch_cluster(args)
+    if args.dry_run:
+        return _dry_run(args, study, archive, batch)
     stream = None if args.quiet else sys.stderr
     summary = run_study(
         study, archive, store_root=args.store, workers=args.workers, scheduler=args.scheduler,
         resume=args.resume, retry_failed=args.retry_failed, stream=stream,
         command=" ".join(["repose", *sys.argv[1:]]), archive_only=args.archive_only,
-        force=args.force,
+        force=args.force, batch=batch,
     )
     print(f"archive: {summary.archive}")
     plot = _summary_plot(summary.archive)
@@ -220,6 +223,49 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"dashboard was at {summary.dashboard}")
     for f in summary.failures[:20]:
         print(f"  {f}")
+    return 0
+
+
+def _batch_cluster(args: argparse.Namespace) -> Any:
+    """The ``BatchCluster`` of ``--cluster KIND`` (None for the LocalCluster)."""
+    from ..execution.errors import RunError
+
+    if args.cluster == "local":
+        for opt in ("min_jobs", "max_jobs", "shared_store"):
+            if getattr(args, opt) not in (None, False):
+                raise RunError(f"--{opt.replace('_', '-')} needs --cluster slurm|pbs|sge|lsf "
+                               "(the jobs of a batch scheduler)")
+        return None
+    from ..execution.clusters import BatchCluster
+
+    return BatchCluster(args.cluster, min_jobs=args.min_jobs or 0, max_jobs=args.max_jobs,
+                        shared_store=args.shared_store)
+
+
+def _dry_run(args: argparse.Namespace, study: Study, archive: Path, batch: Any) -> int:
+    """``run --dry-run``: what the run would start, and a batch cluster's job script; nothing
+    is run or submitted."""
+    from ..execution import clusters
+    from ..execution.execute import default_store, default_workers
+    from ..execution.store import Store
+
+    store_root = Path(args.store).absolute() if args.store else default_store(archive)
+    ids = {c.case_id for c in study.cases}
+    done = Store(store_root, clean=False).done_ids() if (store_root / "cases").is_dir() else set()
+    n_todo = len(ids) if not args.resume else len(ids - done)
+    print(f"study {study.name}: {len(ids)} cases, {len(ids) - n_todo} already in {store_root}, "
+          f"{n_todo} to run (archive {archive})")
+    if batch is None:
+        where = args.scheduler or (
+            "this process, without dask" if args.workers == 0 else
+            f"a LocalCluster of {args.workers or default_workers()} workers (1 thread each)")
+        print(f"would run on {where}; nothing was run")
+        return 0
+    jobs = clusters.plan(batch, max(1, n_todo))
+    clusters.check_store(store_root, batch)
+    print(f"would run on {jobs.describe()}")
+    print("job script (dask-jobqueue; not submitted, the scheduler's address is the run's):")
+    print(jobs.job_script().rstrip("\n"))
     return 0
 
 
@@ -542,6 +588,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=_workers_run, help="LocalCluster worker processes "
                    "(default: one per core; 0: run here without dask)")
     r.add_argument("--scheduler", help="address of an existing dask scheduler (tcp://…)")
+    r.add_argument("--cluster", choices=("local", "slurm", "pbs", "sge", "lsf"),
+                   default="local", help="where the workers come from: a LocalCluster "
+                   "(default) or jobs of a batch scheduler through dask-jobqueue, set up by "
+                   "dask's configuration jobqueue.KIND.* (README, 'Running on a cluster')")
+    r.add_argument("--min-jobs", type=_workers_run, metavar="N",
+                   help="--cluster: jobs kept while the run lasts (default 0)")
+    r.add_argument("--max-jobs", type=_positive_int, metavar="N",
+                   help="--cluster: jobs at most (default: as many as the cases can use)")
+    r.add_argument("--shared-store", action="store_true",
+                   help="--cluster: the store is shared by every job although its path looks "
+                        "node-local (/tmp, tmpfs: a single-node cluster)")
+    r.add_argument("--dry-run", action="store_true",
+                   help="print what the run would start (with --cluster: the job script "
+                        "dask-jobqueue would submit); run and submit nothing")
     r.add_argument("--store", help="store directory (default: <archive dir>/store)")
     r.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip cases already finished in the store (default; --no-resume "

@@ -51,7 +51,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import engine
 
@@ -65,6 +65,9 @@ from .errors import Interrupted, RunError, RunStopped, WriteFailed
 from .progress import Progress
 from .records import Record
 from .store import CorruptRecord, Store
+
+if TYPE_CHECKING:  # clusters imports dask-jobqueue, and this module (WORKER_ENV)
+    from .clusters import BatchCluster, JobPlan
 
 WORKER_ENV = {
     "NUMBA_NUM_THREADS": "1",
@@ -190,18 +193,21 @@ def connect(scheduler: str) -> Any:
 
 
 def start_client(workers: int | None, scheduler: str | None, client: Any = None,
-                 worker_retries: int = WORKER_RETRIES) -> tuple[Any, Any, str]:
-    """(client, cluster or None, dashboard address) for a LocalCluster or a scheduler address
-    (``client``: one already connected to it). ``worker_retries``: the LocalCluster
-    scheduler's allowed failures (module docstring)."""
+                 worker_retries: int = WORKER_RETRIES, jobs: JobPlan | None = None
+                 ) -> tuple[Any, Any, str]:
+    """(client, cluster or None, dashboard address) for a LocalCluster, a batch cluster's
+    ``jobs`` (``clusters``) or a scheduler address (``client``: one already connected to it).
+    ``worker_retries``: the cluster scheduler's allowed failures (module docstring)."""
     from distributed import Client
 
     if scheduler:
         client = client if client is not None else connect(scheduler)
         return client, None, client.dashboard_link if _dashboard_ok() else ""
-    check_workers(workers)
-    n = workers or default_workers()
-    cluster = _local_cluster(n, worker_retries)
+    if jobs is not None:
+        cluster = jobs.start(worker_retries)
+    else:
+        check_workers(workers)
+        cluster = _local_cluster(workers or default_workers(), worker_retries)
     try:
         client = Client(cluster)
     except BaseException:  # a Ctrl-C meanwhile: leave no cluster running
@@ -303,6 +309,7 @@ def run_study(
     archive_only: bool = False,
     force: bool = False,
     worker_retries: int = WORKER_RETRIES,
+    batch: BatchCluster | None = None,
 ) -> RunSummary:
     """Run what is missing of a study and write its archive.
 
@@ -321,23 +328,29 @@ def run_study(
         force: replace ``archive_path`` even when it is not an archive of this study.
         worker_retries: times a case is given to a LocalCluster worker again after the worker
             running it died (module docstring).
+        batch: workers from a batch scheduler instead of a LocalCluster (``clusters``).
 
     Returns:
         RunSummary.
 
     Raises:
-        RunError: a bad worker count, an unreachable scheduler, or an ``archive_path`` that
-            is another file (``check_output``), before anything is written.
+        RunError: a bad worker count, an unreachable scheduler, an ``archive_path`` that
+            is another file (``check_output``), or a store that ``batch``'s jobs cannot see
+            (``clusters.check_store``, ``clusters.probe_store``), before anything is written.
         Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
             is done was written.
         RunStopped: a store or archive write failed (full disk); what could be written was.
     """
     check_workers(workers)
+    if batch is not None and (scheduler or workers is not None):
+        raise RunError(f"--cluster {batch.kind} brings its own workers: allowed without "
+                       "--scheduler and --workers")
     if not force:
         check_output(Path(archive_path), study)
     t_start = time.monotonic()
     started = provenance.now()
-    store = Store(store_root or default_store(archive_path))
+    # absolute: workers elsewhere (a batch job, a --scheduler's) may start in another folder
+    store = Store(Path(store_root).absolute() if store_root else default_store(archive_path))
     corrupt: list[CorruptRecord] = []
     todo, n_reused = _todo(study, store, resume, retry_failed, corrupt)
     if archive_only:
@@ -356,6 +369,12 @@ def run_study(
     # reach the scheduler before the try below: an unreachable one writes no archive of
     # nothing but missing cases
     client = connect(scheduler) if todo and scheduler else None
+    jobs = None
+    if todo and batch is not None:  # the jobs' settings and store, before any is submitted
+        from . import clusters
+
+        jobs = clusters.plan(batch, len(todo))
+        clusters.check_store(store.root, batch)
 
     def finish(rec: Record, case: Case, reused: bool = False) -> None:
         """Count a case done; a worker wrote its record under its claim (``claims``)."""
@@ -389,7 +408,7 @@ def run_study(
                 _run_here(study, todo, store, finish, save_stage, summary, redo, run_id)
             else:
                 _run_dask(study, todo, store, finish, save_stage, summary, workers, scheduler,
-                          progress, client, redo, worker_retries, run_id)
+                          progress, client, redo, worker_retries, run_id, jobs)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
     except WriteFailed as e:  # full disk: every further write fails too; archive what is done
@@ -485,19 +504,24 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               save_stage: Callable, summary: RunSummary, workers: int | None,
               scheduler: str | None, progress: Progress, client: Any = None,
               redo: str = "none", worker_retries: int = WORKER_RETRIES,
-              run_id: str = "") -> None:
+              run_id: str = "", jobs: JobPlan | None = None) -> None:
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
     warm = warm_cache()
     progress.message(f"numba cache warm ({warm:.1f} s)")
-    client, cluster, dash = start_client(workers, scheduler, client, worker_retries)
+    client, cluster, dash = start_client(workers, scheduler, client, worker_retries, jobs)
     summary.dashboard = dash
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
-        where = scheduler or f"LocalCluster of {n_workers} workers (1 thread each)"
+        where = scheduler or (jobs.describe() if jobs is not None else
+                              f"LocalCluster of {n_workers} workers (1 thread each)")
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
+        if jobs is not None:
+            from .clusters import probe_store
+
+            probe_store(client, store.root, progress.message)
         token = run_id
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():

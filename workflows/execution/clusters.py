@@ -1,0 +1,406 @@
+"""Workers from a batch scheduler (SLURM, PBS, SGE, LSF) through dask-jobqueue.
+
+Contract: ``BatchCluster`` is what ``repose run --cluster KIND`` asks for; ``plan(batch,
+n_cases)`` reads the site's settings from dask's own configuration (``jobqueue.<kind>.*`` in a
+``jobqueue.yaml``, or ``DASK_JOBQUEUE__<KIND>__…`` variables: what people on clusters already
+keep) and adds only what repose must choose, into a ``JobPlan``; ``JobPlan.job_script()`` is the
+script dask-jobqueue would submit (``--dry-run``), ``JobPlan.start()`` the running cluster.
+``check_store`` refuses a store the jobs cannot see before any job is submitted, and
+``probe_store`` proves, on the first job, that they do (before any case runs).
+
+What repose chooses, and why:
+- one case per worker thread: ``processes = cores``, so each worker process has one thread and
+  runs one case at a time on one Numba thread (``execute.WORKER_ENV`` exported in the job
+  script); the kernels hold the GIL, so threads of one process would take turns;
+- the number of jobs: dask's adaptive scaling (``cluster.adapt``) between ``min_jobs`` and
+  the jobs the cases left to run can use (``ceil(cases / cores)``, or ``max_jobs`` if lower);
+  adaptive scaling also replaces a job whose workers left and did not come back within
+  ``distributed.deploy.lost-worker-timeout`` (cancelled, preempted, past its walltime, node
+  lost): the scheduler gives that job's cases to other workers (a case runs under its claim,
+  ``claims``, so none is computed twice) and a new job is submitted;
+- worker lifetimes below the walltime: each worker retires by itself (distributed's
+  ``--lifetime``, ``--lifetime-stagger``) before the batch scheduler would kill its job, so
+  its packings move to other workers and a new job comes in time. The end of the walltime is
+  kept free for the worker's start-up and retirement (``LIFETIME_MARGIN``), and the stagger
+  spreads the retirements so the jobs are not all replaced at once. Not
+  ``--lifetime-restart``: it restarts the worker inside the same job, which the walltime then
+  kills;
+- the scheduler's settings of a LocalCluster run: a worker holds only the case it runs
+  (worker-saturation 1) and a case is given again to a worker after the one running it died,
+  at most ``worker_retries`` times.
+
+The jobs are released when the run ends, also on Ctrl-C (``cluster.close()`` cancels them);
+a job whose run was killed outright ends by itself within ``jobqueue.<kind>.death-timeout``
+(60 s) once its worker cannot reach the scheduler.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from ..study import identity
+from .errors import RunError
+from .execute import WORKER_ENV
+
+ClusterKind = Literal["slurm", "pbs", "sge", "lsf"]
+KINDS: tuple[str, ...] = get_args(ClusterKind)
+CLASSES = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster",
+           "lsf": "LSFCluster"}
+# the batch systems' own words for a job's time limit, for the messages
+WALLTIME_FORMATS = {
+    "slurm": "MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS",
+    "pbs": "SS, MM:SS or HH:MM:SS",
+    "sge": "SS, MM:SS or HH:MM:SS",
+    "lsf": "MM or HH:MM",
+}
+LIFETIME_MARGIN = (0.10, 300.0)  # (fraction of the walltime, at most [s]) kept free at its end
+LIFETIME_STAGGER = (0.05, 240.0)  # (fraction, at most [s]): lifetimes spread by +- this
+# folders that each node of a cluster has its own of (or that live in its memory), and the
+# file system types that are this node's memory
+NODE_LOCAL_DIRS = ("/tmp", "/var/tmp", "/dev/shm", "/run", "/var/run")
+NODE_LOCAL_FS = ("tmpfs", "ramfs", "devtmpfs")
+PROBE_DIR = "probes"
+PLACEHOLDER_SCHEDULER = "tcp://<the run's scheduler address>:<port>"
+
+
+@dataclass(frozen=True)
+class BatchCluster:
+    """Workers from a batch scheduler (``repose run --cluster KIND``).
+
+    Attributes:
+        kind: the batch system, one of ``KINDS``; its settings are dask's configuration
+            ``jobqueue.<kind>.*``.
+        min_jobs: jobs kept while the run lasts (adaptive scaling's lower bound).
+        max_jobs: jobs at most (None: as many as the cases left to run can use).
+        shared_store: the store is on a file system every job sees although its path looks
+            node-local (a single-node cluster, a shared /tmp): skips ``check_store``'s rule.
+    """
+
+    kind: ClusterKind
+    min_jobs: int = 0
+    max_jobs: int | None = None
+    shared_store: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise RunError(f"--cluster {self.kind}: allowed: local, {', '.join(KINDS)}")
+        if self.min_jobs < 0:
+            raise RunError(f"--min-jobs {self.min_jobs}: allowed: an integer >= 0")
+        if self.max_jobs is not None and self.max_jobs < max(1, self.min_jobs):
+            raise RunError(f"--max-jobs {self.max_jobs}: allowed: an integer >= 1 and >= "
+                           f"--min-jobs ({self.min_jobs})")
+
+
+def _config(kind: str, key: str) -> Any:
+    import dask
+    import dask_jobqueue  # noqa: F401 - registers the jobqueue.* defaults
+
+    return dask.config.get(f"jobqueue.{kind}.{key}", None)
+
+
+def walltime_seconds(kind: str, text: Any) -> float:
+    """A job time limit in the batch system's format, in seconds.
+
+    Raises:
+        RunError: not one of ``WALLTIME_FORMATS[kind]``, naming ``jobqueue.<kind>.walltime``.
+    """
+    bad = RunError(f"jobqueue.{kind}.walltime = {text!r}: allowed: {WALLTIME_FORMATS[kind]}")
+    t = str(text).strip()
+    days = 0
+    if kind == "slurm" and "-" in t:
+        d, t = t.split("-", 1)
+        if not d.isdigit():
+            raise bad
+        days = int(d)
+    parts = t.split(":")
+    if not all(p.isdigit() for p in parts) or len(parts) > 3:
+        raise bad
+    v = [int(p) for p in parts]
+    if days:  # D-HH[:MM[:SS]]
+        v += [0] * (3 - len(v))
+        h, m, s = v
+    elif kind in ("slurm", "lsf"):  # minutes first: M, M:S (slurm) / H:M (lsf), H:M:S
+        if len(v) == 3 and kind == "slurm":
+            h, m, s = v
+        elif len(v) == 2:
+            h, m, s = (v[0], v[1], 0) if kind == "lsf" else (0, v[0], v[1])
+        elif len(v) == 1:
+            h, m, s = 0, v[0], 0
+        else:
+            raise bad
+    else:  # pbs, sge: seconds last
+        v = [0] * (3 - len(v)) + v
+        h, m, s = v
+    return float(((days * 24 + h) * 60 + m) * 60 + s)
+
+
+def lifetime(walltime_s: float) -> tuple[float, float]:
+    """(worker lifetime, stagger) [s] for a job time limit: the latest retirement, lifetime +
+    stagger, comes ``LIFETIME_MARGIN`` before the walltime (module docstring)."""
+    margin = min(LIFETIME_MARGIN[0] * walltime_s, LIFETIME_MARGIN[1])
+    stagger = min(LIFETIME_STAGGER[0] * walltime_s, LIFETIME_STAGGER[1])
+    return walltime_s - margin - stagger, stagger
+
+
+def _human(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
+@dataclass
+class JobPlan:
+    """One run's jobs: the site's settings, what repose adds, and the bounds of their number.
+
+    Attributes:
+        batch: what was asked for.
+        cores, memory, walltime: ``jobqueue.<kind>.cores``, ``memory``, ``walltime``.
+        min_jobs, max_jobs: adaptive scaling's bounds for this run.
+        lifetime, stagger: worker lifetime and its spread [s] (None: no walltime set, or
+            the site's own ``--lifetime`` in ``worker-extra-args``).
+        worker_extra_args, job_script_prologue: the site's, with repose's added.
+    """
+
+    batch: BatchCluster
+    cores: int
+    memory: str
+    walltime: str | None
+    min_jobs: int
+    max_jobs: int
+    lifetime: float | None
+    stagger: float | None
+    worker_extra_args: list[str] = field(default_factory=list)
+    job_script_prologue: list[str] = field(default_factory=list)
+
+    def job_kwargs(self) -> dict[str, Any]:
+        """The keywords repose gives the dask-jobqueue cluster (the rest is configuration)."""
+        return {"cores": self.cores, "memory": self.memory, "processes": self.cores,
+                "worker_extra_args": list(self.worker_extra_args),
+                "job_script_prologue": list(self.job_script_prologue)}
+
+    def describe(self) -> str:
+        """One line: the batch system, the jobs and their workers, the lifetimes."""
+        life = (f"worker lifetime {_human(self.lifetime)} ± {_human(self.stagger or 0)} "
+                f"(walltime {self.walltime})" if self.lifetime is not None
+                else f"walltime {self.walltime or 'not set'}, no worker lifetime")
+        return (f"{CLASSES[self.batch.kind]} (dask-jobqueue): {self.min_jobs} to "
+                f"{self.max_jobs} jobs (adaptive) of {self.cores} worker{"s" if self.cores > 1 else ""} "
+                f"(1 thread each, "
+                f"memory {self.memory} per job); {life}")
+
+    def job_script(self) -> str:
+        """The job script dask-jobqueue would submit (its scheduler address left open)."""
+        cls = _cluster_class(self.batch.kind)
+        job = cls.job_cls(PLACEHOLDER_SCHEDULER, name="dummy-name", **self.job_kwargs())
+        return str(job.job_script())
+
+    def start(self, worker_retries: int) -> Any:
+        """The dask-jobqueue cluster, scaling adaptively between the plan's bounds; no job is
+        submitted before the first task (``probe_store``) asks for a worker."""
+        import dask
+
+        cls = _cluster_class(self.batch.kind)
+        options = dict(_config(self.batch.kind, "scheduler-options") or {})
+        options["allowed_failures"] = worker_retries
+        # saturation 1: a worker holds only the case it runs (as execute._local_cluster)
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+            try:
+                cluster = cls(job_cls=_job_class(cls.job_cls), scheduler_options=options,
+                              **self.job_kwargs())
+            except ValueError as e:  # dask-jobqueue's words for a bad setting
+                raise RunError(f"--cluster {self.batch.kind}: {e}; nothing was submitted"
+                               ) from e
+        cluster.adapt(minimum_jobs=self.min_jobs, maximum_jobs=self.max_jobs)
+        return cluster
+
+
+def _cluster_class(kind: str) -> Any:
+    import dask_jobqueue
+
+    return getattr(dask_jobqueue, CLASSES[kind])
+
+
+def _job_class(base: type) -> type:
+    """dask-jobqueue's job class of a kind, closed for good by ``close``.
+
+    dask-jobqueue's ``Job.close`` cancels the job but leaves its status 'running', and
+    ``SpecCluster.close`` asserts that every job it made is closed: a job object still
+    referenced then (a cancelled job's, a failed submission's traceback) made ``close()``
+    raise ``AssertionError`` and leave the other jobs running. This one marks itself closed.
+    """
+    from distributed.deploy.spec import ProcessInterface
+
+    async def close(self: Any) -> None:
+        await base.close(self)  # type: ignore[attr-defined]
+        await ProcessInterface.close(self)
+
+    return type(base.__name__, (base,), {"close": close})
+
+
+def plan(batch: BatchCluster, n_cases: int) -> JobPlan:
+    """The jobs of a run of ``n_cases`` cases from the site's configuration.
+
+    Raises:
+        RunError: ``cores`` or ``memory`` not set, a walltime in the wrong format, or
+            ``--lifetime-restart`` among the worker options; naming the configuration key.
+    """
+    kind = batch.kind
+    cores, memory = _config(kind, "cores"), _config(kind, "memory")
+    if cores is None or memory is None:
+        raise RunError(
+            f"--cluster {kind}: jobqueue.{kind}.cores and jobqueue.{kind}.memory must be set "
+            f"(cores and memory per job): in ~/.config/dask/jobqueue.yaml (jobqueue: {kind}: "
+            f"cores: 4, memory: 8GB) or as DASK_JOBQUEUE__{kind.upper()}__CORES=4 "
+            f"DASK_JOBQUEUE__{kind.upper()}__MEMORY=8GB; nothing was submitted")
+    if isinstance(cores, bool) or not isinstance(cores, int) or cores < 1:
+        raise RunError(f"jobqueue.{kind}.cores = {cores!r}: allowed: an integer >= 1")
+    args = [str(a) for a in (_config(kind, "worker-extra-args") or [])]
+    if "--lifetime-restart" in args:
+        raise RunError(f"jobqueue.{kind}.worker-extra-args has --lifetime-restart: it restarts "
+                       "a worker inside its job, which the walltime then kills; allowed: "
+                       "without it (repose sets the lifetimes so that jobs are replaced)")
+    walltime = _config(kind, "walltime")
+    life = stagger = None
+    if walltime is not None:
+        w = walltime_seconds(kind, walltime)
+        if not any(a == "--lifetime" or a.startswith("--lifetime=") for a in args):
+            life, stagger = lifetime(w)
+            args += ["--lifetime", f"{life:.0f}s", "--lifetime-stagger", f"{stagger:.0f}s"]
+    prologue = [str(line) for line in (_config(kind, "job-script-prologue") or [])]
+    prologue += [f"export {k}={v}" for k, v in WORKER_ENV.items()]
+    needed = max(1, math.ceil(n_cases / cores))
+    top = needed if batch.max_jobs is None else min(batch.max_jobs, needed)
+    return JobPlan(batch, cores, str(memory), None if walltime is None else str(walltime),
+                   min(batch.min_jobs, top), top, life, stagger, args, prologue)
+
+
+def _mount(path: Path) -> tuple[str, str]:
+    """(mount point, file system type) of the file system holding ``path``."""
+    best, fstype = "/", ""
+    try:
+        with open("/proc/self/mounts") as fh:
+            for line in fh:
+                parts = line.split()
+                if len(parts) < 3:
+                    continue
+                point = parts[1].replace("\\040", " ")
+                inside = path == Path(point) or Path(point) in path.parents
+                if inside and len(point) >= len(best):
+                    best, fstype = point, parts[2]
+    except OSError:  # not Linux: no mount table to read
+        pass
+    return best, fstype
+
+
+def check_store(store_root: Path, batch: BatchCluster) -> None:
+    """Refuse a store that the jobs of a batch cluster cannot see, before any job is submitted.
+
+    A path alone cannot tell whether another node mounts it; what it can tell is the usual
+    mistake: a store in a folder that each node has its own of (``NODE_LOCAL_DIRS``, the
+    run's ``$TMPDIR``) or in this node's memory (tmpfs). The jobs would then write every case
+    where this run cannot read it. ``batch.shared_store`` says the folder is shared (a
+    single-node cluster). ``probe_store`` then checks the real thing on the first job.
+
+    Raises:
+        RunError: naming the store, why, and what is allowed.
+    """
+    if batch.shared_store:
+        return
+    path = Path(store_root).resolve()
+    local = [Path(d) for d in NODE_LOCAL_DIRS]
+    tmpdir = os.environ.get("TMPDIR")
+    if tmpdir:
+        local.append(Path(tmpdir).resolve())
+    under = next((d for d in local if d == path or d in path.parents), None)
+    point, fstype = _mount(path)
+    why = (f"under {under}, a folder each node of a cluster has its own of" if under
+           else f"on {fstype} ({point}), this node's memory" if fstype in NODE_LOCAL_FS
+           else "")
+    if why:
+        raise RunError(
+            f"--store {path}: {why}: the {batch.kind} jobs would write their cases where this "
+            "run cannot read them; allowed: a store on a file system every node mounts "
+            "(--store DIR in home, project or scratch space), or --shared-store when this "
+            "one is shared (a single-node cluster); nothing was submitted")
+
+
+def probe_worker(store_root: str, name: str) -> dict[str, str]:
+    """What a job sees of the store (a task): the token the run wrote, and a reply written.
+
+    Returns:
+        host, the token read ('' when the file is not there), the worker's code version and
+        an error text ('' when it could write its reply).
+    """
+    d = Path(store_root) / PROBE_DIR
+    token_file = d / f"{name}.token"
+    try:
+        token = token_file.read_text()
+    except OSError:
+        token = ""
+    error = ""
+    if token:
+        try:
+            (d / f"{name}.reply").write_text(token)
+        except OSError as e:
+            error = f"cannot write {d / (name + '.reply')}: {e.strerror or e}"
+    return {"host": socket.gethostname(), "token": token, "code": identity.code_version(),
+            "error": error}
+
+
+def probe_store(client: Any, store_root: Path, say: Callable[[str], None]) -> None:
+    """Prove on the first job that the jobs see this store and run this code, before any case.
+
+    The run writes a random token under ``STORE/probes/``; a task on the first worker reads
+    it and writes it back beside it; the run reads the reply. The same check tells a job that
+    runs another code version (the case ids would not be its records').
+
+    Raises:
+        RunError: the token not seen or the reply not written (the store is not shared), or
+            another code version; naming the job's host.
+    """
+    d = Path(store_root) / PROBE_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    name, token = uuid.uuid4().hex[:12], uuid.uuid4().hex
+    token_file, reply = d / f"{name}.token", d / f"{name}.reply"
+    token_file.write_text(token)
+    try:
+        say("waiting for the first job to start (the batch system's queue decides when)")
+        fut = client.submit(probe_worker, str(store_root), name, key=f"store-probe-{name}",
+                            pure=False)
+        seen = fut.result()
+        fut.release()
+        host = seen["host"]
+        if seen["token"] != token or seen["error"]:
+            raise RunError(
+                f"--store {store_root}: the job on {host} does not see this run's files there"
+                f" ({seen['error'] or 'the token ' + str(token_file) + ' is not there'}): the "
+                "store must be on a file system every node mounts; nothing was run")
+        try:
+            answered = reply.read_text() == token
+        except OSError:
+            answered = False
+        if not answered:
+            raise RunError(f"--store {store_root}: the job on {host} wrote {reply} but this "
+                           "run does not see it: the store must be on a file system every "
+                           "node mounts; nothing was run")
+        if seen["code"] != identity.code_version():
+            raise RunError(f"the job on {host} runs {seen['code']}, this run "
+                           f"{identity.code_version()}: the jobs must import the same repose "
+                           "(jobqueue python / job-script-prologue); nothing was run")
+        say(f"the first job ({host}) sees the store")
+    finally:
+        for f in (token_file, reply):
+            f.unlink(missing_ok=True)
+        try:
+            d.rmdir()
+        except OSError:  # another run's probe is there
+            pass
