@@ -192,10 +192,10 @@ class JobPlan:
         life = (f"worker lifetime {_human(self.lifetime)} ± {_human(self.stagger or 0)} "
                 f"(walltime {self.walltime})" if self.lifetime is not None
                 else f"walltime {self.walltime or 'not set'}, no worker lifetime")
+        workers = f"{self.cores} worker" + ("s" if self.cores > 1 else "")
         return (f"{CLASSES[self.batch.kind]} (dask-jobqueue): {self.min_jobs} to "
-                f"{self.max_jobs} jobs (adaptive) of {self.cores} worker{"s" if self.cores > 1 else ""} "
-                f"(1 thread each, "
-                f"memory {self.memory} per job); {life}")
+                f"{self.max_jobs} jobs (adaptive) of {workers} (1 thread each, memory "
+                f"{self.memory} per job); {life}")
 
     def job_script(self) -> str:
         """The job script dask-jobqueue would submit (its scheduler address left open)."""
