@@ -98,10 +98,29 @@ class BatchCluster:
                            f"--min-jobs ({self.min_jobs})")
 
 
+def _jobqueue() -> Any:
+    """The ``dask_jobqueue`` module, imported without the SIGINT handler it sets.
+
+    dask-jobqueue 0.9.0 sets, when its ``runner`` module is imported, a SIGINT handler that
+    calls ``sys.exit()``: a Ctrl-C then ended the run with exit code 0, no message and no
+    archive (dask/dask-jobqueue#696, fixed after 0.9.0 by #697). The handler that was there
+    (the CLI's, which stops the run as Ctrl-C should) is put back.
+    """
+    import signal
+    import threading
+
+    handler = signal.getsignal(signal.SIGINT)
+    import dask_jobqueue
+
+    if handler is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, handler)
+    return dask_jobqueue
+
+
 def _config(kind: str, key: str) -> Any:
     import dask
-    import dask_jobqueue  # noqa: F401 - registers the jobqueue.* defaults
 
+    _jobqueue()  # registers the jobqueue.* defaults
     return dask.config.get(f"jobqueue.{kind}.{key}", None)
 
 
@@ -224,9 +243,7 @@ class JobPlan:
 
 
 def _cluster_class(kind: str) -> Any:
-    import dask_jobqueue
-
-    return getattr(dask_jobqueue, CLASSES[kind])
+    return getattr(_jobqueue(), CLASSES[kind])
 
 
 def _job_class(base: type) -> type:

@@ -186,7 +186,7 @@ PartitionName={self.partition} Nodes={self.node} Default=YES MaxTime=INFINITE St
             t_end = time.monotonic() + 15
             while time.monotonic() < t_end:
                 try:
-                    if not self.jobs():
+                    if not self.jobs("pending,running,suspended,completing"):
                         break
                 except subprocess.CalledProcessError:
                     break
