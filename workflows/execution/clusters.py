@@ -36,14 +36,21 @@ a job whose run was killed outright ends by itself within ``jobqueue.<kind>.deat
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import math
 import os
 import socket
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
+
+from distributed.core import Status
+from distributed.deploy.adaptive import Adaptive
+from distributed.deploy.spec import ProcessInterface
 
 from ..study import identity
 from .errors import RunError
@@ -68,6 +75,16 @@ NODE_LOCAL_DIRS = ("/tmp", "/var/tmp", "/dev/shm", "/run", "/var/run")
 NODE_LOCAL_FS = ("tmpfs", "ramfs", "devtmpfs")
 PROBE_DIR = "probes"
 PLACEHOLDER_SCHEDULER = "tcp://<the run's scheduler address>:<port>"
+JOB_CHECK_INTERVAL = 10.0  # [s] between looks at the queue for jobs whose workers never came
+# jobs in a row that ended (or were refused) before any worker reached the run: a job that
+# cannot start a worker (python or repose missing on the nodes, scheduler unreachable) would
+# be submitted again for ever
+EARLY_ENDS = 2
+# SLURM job states (squeue %T) in which a job's worker will never come
+SLURM_ENDED = frozenset({
+    "BOOT_FAIL", "CANCELLED", "COMPLETED", "COMPLETING", "DEADLINE", "FAILED", "NODE_FAIL",
+    "OUT_OF_MEMORY", "PREEMPTED", "REVOKED", "SPECIAL_EXIT", "TIMEOUT"})
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -199,6 +216,7 @@ class JobPlan:
     stagger: float | None
     worker_extra_args: list[str] = field(default_factory=list)
     job_script_prologue: list[str] = field(default_factory=list)
+    adaptive: JobAdaptive | None = field(default=None, repr=False)  # set by start()
 
     def job_kwargs(self) -> dict[str, Any]:
         """The keywords repose gives the dask-jobqueue cluster (the rest is configuration)."""
@@ -223,8 +241,8 @@ class JobPlan:
         return str(job.job_script())
 
     def start(self, worker_retries: int) -> Any:
-        """The dask-jobqueue cluster, scaling adaptively between the plan's bounds; no job is
-        submitted before the first task (``probe_store``) asks for a worker."""
+        """The dask-jobqueue cluster, scaling adaptively between the plan's bounds
+        (``JobAdaptive``); no job is submitted before a task (``probe_store``) asks for one."""
         import dask
 
         cls = _cluster_class(self.batch.kind)
@@ -238,8 +256,86 @@ class JobPlan:
             except ValueError as e:  # dask-jobqueue's words for a bad setting
                 raise RunError(f"--cluster {self.batch.kind}: {e}; nothing was submitted"
                                ) from e
-        cluster.adapt(minimum_jobs=self.min_jobs, maximum_jobs=self.max_jobs)
+        self.adaptive = cluster.adapt(Adaptive=JobAdaptive, kind=self.batch.kind,
+                                      minimum_jobs=self.min_jobs, maximum_jobs=self.max_jobs)
         return cluster
+
+    def probe_store(self, client: Any, store_root: Path, say: Callable[[str], None]) -> None:
+        """Prove on the first job that the jobs see this store and run this code, before any
+        case; refuse the run when jobs end or are refused before any worker came.
+
+        The run writes a random token under ``STORE/probes/``; a task on the first worker
+        (``probe_worker``) reads it and writes it back beside it; the run reads the reply. The
+        same task tells a job that runs another code version (whose records would not be the
+        cases' the run asked for).
+
+        Raises:
+            RunError: the token not seen or the reply not written (the store is not shared),
+                another code version, a submission refused or ``EARLY_ENDS`` jobs ended before
+                their workers came; naming the host, the job ids or the batch system's words.
+        """
+        d = Path(store_root) / PROBE_DIR
+        d.mkdir(parents=True, exist_ok=True)
+        name, token = uuid.uuid4().hex[:12], uuid.uuid4().hex
+        token_file, reply = d / f"{name}.token", d / f"{name}.reply"
+        token_file.write_text(token)
+        try:
+            say(f"waiting for the first {self.batch.kind} job to start (its queue decides "
+                "when)")
+            fut = client.submit(probe_worker, str(store_root), name, key=f"store-probe-{name}",
+                                pure=False)
+            seen = self._wait_first_worker(fut)
+            fut.release()
+            host = seen["host"]
+            if seen["token"] != token or seen["error"]:
+                raise RunError(
+                    f"--store {store_root}: the job on {host} does not see this run's files "
+                    "there (" + (seen["error"] or f"the token {token_file} is not there")
+                    + "): the store must be on a file system every node mounts; nothing was "
+                    "run")
+            try:
+                answered = reply.read_text() == token
+            except OSError:
+                answered = False
+            if not answered:
+                raise RunError(f"--store {store_root}: the job on {host} wrote {reply} but "
+                               "this run does not see it: the store must be on a file system "
+                               "every node mounts; nothing was run")
+            if seen["code"] != identity.code_version():
+                raise RunError(f"the job on {host} runs {seen['code']}, this run "
+                               f"{identity.code_version()}: the jobs must import the same "
+                               "repose (jobqueue python, job-script-prologue); nothing was run")
+            say(f"the first job ({host}) sees the store")
+        finally:
+            for f in (token_file, reply):
+                f.unlink(missing_ok=True)
+            try:
+                d.rmdir()
+            except OSError:  # another run's probe is there
+                pass
+
+    def _wait_first_worker(self, fut: Any) -> dict[str, str]:
+        """The probe's result; a RunError when submissions are refused or jobs end before
+        their workers come (``EARLY_ENDS``)."""
+        kind = self.batch.kind
+        while True:
+            try:
+                return dict(fut.result(timeout=1.0))
+            except TimeoutError:
+                pass
+            adaptive = self.adaptive
+            if adaptive is None:
+                continue
+            if adaptive.refused:
+                raise RunError(f"--cluster {kind}: the batch system refused the job: "
+                               f"{adaptive.refused[-1]}; nothing was run")
+            if len(adaptive.ended_early) >= EARLY_ENDS:
+                raise RunError(
+                    f"--cluster {kind}: jobs {', '.join(adaptive.ended_early)} ended before "
+                    "their worker reached this run: see their output (jobqueue."
+                    f"{kind}.log-directory); can the nodes run jobqueue.{kind}.python with "
+                    "repose, and reach this machine (jobqueue."
+                    f"{kind}.scheduler-options, interface)?; nothing was run")
 
 
 def _cluster_class(kind: str) -> Any:
@@ -253,14 +349,105 @@ def _job_class(base: type) -> type:
     ``SpecCluster.close`` asserts that every job it made is closed: a job object still
     referenced then (a cancelled job's, a failed submission's traceback) made ``close()``
     raise ``AssertionError`` and leave the other jobs running. This one marks itself closed.
+    A submission the batch system refused keeps its words (``refusal``) for the run to say
+    and ``JobAdaptive`` to drop (raised, it went to the event loop's log as a traceback and
+    the job stayed, 'created', for ever).
     """
-    from distributed.deploy.spec import ProcessInterface
+
+    async def start(self: Any) -> None:
+        try:
+            await base.start(self)  # type: ignore[attr-defined]
+        except RuntimeError as e:  # dask-jobqueue's: "Command exited … stderr:\n<words>"
+            words = str(e).split("stderr:", 1)[-1]
+            self.refusal = "; ".join(line.strip() for line in words.splitlines()
+                                     if line.strip())
+            self.status = Status.running  # what SpecCluster awaits; there is no job to cancel
 
     async def close(self: Any) -> None:
         await base.close(self)  # type: ignore[attr-defined]
         await ProcessInterface.close(self)
 
-    return type(base.__name__, (base,), {"close": close})
+    return type(base.__name__, (base,), {"start": start, "close": close, "refusal": ""})
+
+
+async def queue_states(kind: str, job_ids: list[str]) -> set[str] | None:
+    """The job ids that the batch system still has queued or running (None: it cannot say).
+
+    SLURM only (``squeue``; a job gone from its list has ended); for the other kinds None, and
+    a job of theirs that ends before its worker comes is not noticed (README).
+    """
+    if kind != "slurm" or not job_ids:
+        return None
+    proc = await asyncio.create_subprocess_exec(
+        "squeue", "-h", "-o", "%i %T", "-j", ",".join(job_ids),
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    out, err = await proc.communicate()
+    if proc.returncode != 0:  # every id unknown: all ended; anything else: cannot say
+        return set() if b"Invalid job id" in err else None
+    live = set()
+    for line in out.decode().splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[1] not in SLURM_ENDED:
+            live.add(parts[0])
+    return live
+
+
+class JobAdaptive(Adaptive):
+    """dask's adaptive scaling, which also replaces the jobs whose workers never came.
+
+    A job whose workers left the scheduler (cancelled, preempted, past its walltime, node
+    lost) is dropped by the cluster after ``distributed.deploy.lost-worker-timeout`` and
+    adaptive scaling submits a new one. A job that ends before its worker reached the
+    scheduler (cancelled or preempted while queued or starting, a worker that cannot start
+    there) sends no such news: the cluster waited for it for ever. So every
+    ``JOB_CHECK_INTERVAL`` the batch system is asked (``queue_states``) about the jobs whose
+    workers have not come yet; one that ended is dropped, and the next adapt submits another.
+    A refused submission is dropped likewise (and tried again at the next check).
+
+    Attributes:
+        refused: the batch system's words for each refused submission.
+        ended_early: ids of the jobs that ended before their worker came.
+    """
+
+    def __init__(self, cluster: Any, kind: str = "slurm", **kwargs: Any) -> None:
+        self.kind = kind
+        self.refused: list[str] = []
+        self.ended_early: list[str] = []
+        self._came: set[str] = set()  # ids of jobs whose workers reached the scheduler
+        self._said: set[int] = set()  # refused submissions already counted (id of the job)
+        self._checked = time.monotonic()
+        super().__init__(cluster, **kwargs)
+
+    async def adapt(self) -> None:
+        cluster: Any = self.cluster  # a JobQueueCluster: .workers (jobs), .worker_spec
+        observed = {str(n) for n in self.observed}
+        waiting: dict[str, str] = {}
+        refused: list[str] = []
+        for name, job in list(cluster.workers.items()):
+            group = cluster.worker_spec.get(name, {}).get("group", [""])
+            if {f"{name}{g}" for g in group} & observed:
+                self._came.add(str(job.job_id))
+            elif job.job_id is None and job.refusal:
+                refused.append(name)
+                if id(job) not in self._said:  # said at once; submitted again at a check
+                    self._said.add(id(job))
+                    self.refused.append(job.refusal)
+                    log.warning("%s job submission refused: %s", self.kind, job.refusal)
+            elif job.job_id is not None and str(job.job_id) not in self._came:
+                waiting[str(job.job_id)] = name
+        now = time.monotonic()
+        if (waiting or refused) and now - self._checked >= JOB_CHECK_INTERVAL:
+            self._checked = now
+            live = await queue_states(self.kind, list(waiting))
+            ended = [] if live is None else [j for j in waiting if j not in live]
+            for job_id in ended:
+                self.ended_early.append(job_id)
+                log.warning("job %s ended before its worker came; submitting another", job_id)
+            for name in refused + [waiting[j] for j in ended]:
+                job = cluster.workers.pop(name)
+                self._said.discard(id(job))
+                await job.close()
+        await super().adapt()
 
 
 def plan(batch: BatchCluster, n_cases: int) -> JobPlan:
@@ -371,53 +558,3 @@ def probe_worker(store_root: str, name: str) -> dict[str, str]:
             error = f"cannot write {d / (name + '.reply')}: {e.strerror or e}"
     return {"host": socket.gethostname(), "token": token, "code": identity.code_version(),
             "error": error}
-
-
-def probe_store(client: Any, store_root: Path, say: Callable[[str], None]) -> None:
-    """Prove on the first job that the jobs see this store and run this code, before any case.
-
-    The run writes a random token under ``STORE/probes/``; a task on the first worker reads
-    it and writes it back beside it; the run reads the reply. The same check tells a job that
-    runs another code version (the case ids would not be its records').
-
-    Raises:
-        RunError: the token not seen or the reply not written (the store is not shared), or
-            another code version; naming the job's host.
-    """
-    d = Path(store_root) / PROBE_DIR
-    d.mkdir(parents=True, exist_ok=True)
-    name, token = uuid.uuid4().hex[:12], uuid.uuid4().hex
-    token_file, reply = d / f"{name}.token", d / f"{name}.reply"
-    token_file.write_text(token)
-    try:
-        say("waiting for the first job to start (the batch system's queue decides when)")
-        fut = client.submit(probe_worker, str(store_root), name, key=f"store-probe-{name}",
-                            pure=False)
-        seen = fut.result()
-        fut.release()
-        host = seen["host"]
-        if seen["token"] != token or seen["error"]:
-            raise RunError(
-                f"--store {store_root}: the job on {host} does not see this run's files there"
-                f" ({seen['error'] or 'the token ' + str(token_file) + ' is not there'}): the "
-                "store must be on a file system every node mounts; nothing was run")
-        try:
-            answered = reply.read_text() == token
-        except OSError:
-            answered = False
-        if not answered:
-            raise RunError(f"--store {store_root}: the job on {host} wrote {reply} but this "
-                           "run does not see it: the store must be on a file system every "
-                           "node mounts; nothing was run")
-        if seen["code"] != identity.code_version():
-            raise RunError(f"the job on {host} runs {seen['code']}, this run "
-                           f"{identity.code_version()}: the jobs must import the same repose "
-                           "(jobqueue python / job-script-prologue); nothing was run")
-        say(f"the first job ({host}) sees the store")
-    finally:
-        for f in (token_file, reply):
-            f.unlink(missing_ok=True)
-        try:
-            d.rmdir()
-        except OSError:  # another run's probe is there
-            pass

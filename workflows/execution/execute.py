@@ -518,10 +518,8 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                               f"LocalCluster of {n_workers} workers (1 thread each)")
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
-        if jobs is not None:
-            from .clusters import probe_store
-
-            probe_store(client, store.root, progress.message)
+        if jobs is not None:  # the jobs see the store and run this code, or nothing runs
+            jobs.probe_store(client, store.root, progress.message)
         token = run_id
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():

@@ -114,7 +114,7 @@ PartitionName={self.partition} Nodes={self.node} Default=YES MaxTime=INFINITE St
 """)
 
     def _spawn(self, name: str, *args: str) -> None:
-        log = open(self.root / "log" / f"{name}.out", "wb")  # noqa: SIM115 - the daemon's
+        log = open(self.root / "log" / f"{name}.out", "wb")  # the daemon's (it keeps a copy)
         self.procs[name] = subprocess.Popen(
             [_exe(name), *args], stdout=log, stderr=subprocess.STDOUT, env=self.env(),
             start_new_session=True)  # a terminal's Ctrl-C does not reach the daemons

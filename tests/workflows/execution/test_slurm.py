@@ -260,3 +260,87 @@ def test_a_store_the_jobs_do_not_see_is_refused_before_any_case_runs(slurm, tmp_
     assert list((store / "cases").glob("*.json")) == []  # no case ran
     assert not (store / "probes").exists()  # the probe's files removed
     assert _live_jobs(slurm) == []
+
+
+
+def test_the_cluster_closes_with_a_cancelled_job_still_referenced(slurm, tmp_path,
+                                                                  monkeypatch):
+    import dask
+    from distributed import Client
+
+    from workflows.execution.clusters import BatchCluster, plan
+
+    monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
+    settings = {k.removeprefix("DASK_JOBQUEUE__SLURM__").lower().replace("_", "-"): v
+                for k, v in _env(slurm, tmp_path).items()
+                if k.startswith("DASK_JOBQUEUE__SLURM__")}
+    settings["cores"] = 1
+    settings["scheduler-options"] = json.loads(settings["scheduler-options"])
+    with dask.config.set({"jobqueue.slurm": settings,
+                          "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}):
+        cluster = plan(BatchCluster("slurm", max_jobs=1), 1).start(worker_retries=2)
+        client = Client(cluster)
+        try:
+            fut = client.submit(time.sleep, 300, pure=False)  # keeps a job asked for
+            client.wait_for_workers(1, timeout=120)
+            (job_id, _), = slurm.jobs("running")
+            held = [j for j in cluster.workers.values() if j.job_id == job_id]  # a reference
+            slurm.scancel(job_id)
+            deadline = time.monotonic() + 60
+            while any(j.job_id == job_id for j in cluster.workers.values()) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.2)  # the cluster lets go of the lost job
+            assert held and all(j.job_id != job_id for j in cluster.workers.values())
+            fut.cancel()
+        finally:
+            client.close()
+            cluster.close()  # dask-jobqueue's job class left it 'running': AssertionError
+    assert _live_jobs(slurm) == []
+
+
+def test_a_job_cancelled_before_its_worker_came_is_replaced(slurm, tmp_path):
+    env = _env(slurm, tmp_path)
+    out, log = tmp_path / "a.nc", tmp_path / "run.log"
+    cmd = [sys.executable, "-m", "workflows.cli", "run", str(TINY), "-o", str(out),
+           "--cluster", "slurm", "--shared-store", "-q"]
+    with log.open("w") as err:
+        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=err,
+                                text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        first = None
+        while proc.poll() is None and first is None and time.monotonic() < deadline:
+            jobs = slurm.jobs("pending,running")
+            first = jobs[0][0] if jobs else None
+            time.sleep(0.02)
+        assert first is not None, "no job was submitted: " + log.read_text()
+        slurm.scancel(first)  # its worker takes seconds to start: it never reached the run
+        stdout, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    text = log.read_text()
+    assert proc.returncode == 0, text
+    assert "4 ok, 0 failed" in stdout, stdout + text
+    assert f"job {first} ended before its worker came; submitting another" in text, text
+    job_log = tmp_path / "jobs" / f"dask-worker-{first}.err"  # none if cancelled while queued
+    assert not job_log.exists() or "Registered to" not in job_log.read_text()
+    assert _live_jobs(slurm) == []
+
+
+@pytest.mark.parametrize(("setting", "value", "said"), [
+    ("PYTHON", "/nonexistent/python3", "ended before their worker reached this run"),
+    ("QUEUE", "no-such-partition", "the batch system refused the job: "),
+])
+def test_jobs_that_cannot_start_a_worker_stop_the_run_before_any_case(
+        slurm, tmp_path, setting, value, said):
+    env = _env(slurm, tmp_path, **{f"DASK_JOBQUEUE__SLURM__{setting}": value})
+    store = tmp_path / "store"
+    r = _cli(["run", TINY, "-o", tmp_path / "a.nc", "--cluster", "slurm", "--shared-store"],
+             env, timeout=240)
+    assert r.returncode == 1, r.stderr
+    assert said in r.stderr and "nothing was run" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert list((store / "cases").glob("*.json")) == []
+    assert _live_jobs(slurm) == []
