@@ -6,7 +6,7 @@ n_cases)`` reads the site's settings from dask's own configuration (``jobqueue.<
 keep) and adds only what repose must choose, into a ``JobPlan``; ``JobPlan.job_script()`` is the
 script dask-jobqueue would submit (``--dry-run``), ``JobPlan.start()`` the running cluster.
 ``check_store`` refuses a store the jobs cannot see before any job is submitted, and
-``probe_store`` proves, on the first job, that they do (before any case runs).
+``JobPlan.prepare`` proves, on the first job, that they do (before any case runs).
 
 What repose chooses, and why:
 - one case per worker thread: ``processes = cores``, so each worker process has one thread and
@@ -18,11 +18,15 @@ What repose chooses, and why:
   ``distributed.deploy.lost-worker-timeout`` (cancelled, preempted, past its walltime, node
   lost): the scheduler gives that job's cases to other workers (a case runs under its claim,
   ``claims``, so none is computed twice) and a new job is submitted;
-- worker lifetimes below the walltime: each worker retires by itself (distributed's
-  ``--lifetime``, ``--lifetime-stagger``) before the batch scheduler would kill its job, so
-  its packings move to other workers and a new job comes in time. The end of the walltime is
-  kept free for the worker's start-up and retirement (``LIFETIME_MARGIN``), and the stagger
-  spreads the retirements so the jobs are not all replaced at once. Not
+- worker lifetimes below the walltime (``Retirement``, a worker plugin): at its lifetime a
+  worker stops taking cases, a job to replace it is asked for (``JobAdaptive``), it finishes
+  the case it runs and retires, handing its packings to another worker, before the batch
+  scheduler would kill its job. The end of the walltime is kept free for the worker's start-up
+  and its retirement (``LIFETIME_MARGIN``); the lifetimes are spread (``LIFETIME_STAGGER``) so
+  the jobs are not all replaced at once. Not distributed's ``--lifetime``: its worker leaves in
+  the middle of a case and, when it holds the only copy of a packing (the only worker of a
+  one-job run), its retirement is refused and the scheduler counts its leaving as a death of
+  the case it ran (three made the case 'failed: worker died', seen with the real SLURM); not
   ``--lifetime-restart``: it restarts the worker inside the same job, which the walltime then
   kills;
 - the scheduler's settings of a LocalCluster run: a worker holds only the case it runs
@@ -51,6 +55,7 @@ from typing import Any, Literal, get_args
 from distributed.core import Status
 from distributed.deploy.adaptive import Adaptive
 from distributed.deploy.spec import ProcessInterface
+from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..study import identity
 from .errors import RunError
@@ -69,6 +74,7 @@ WALLTIME_FORMATS = {
 }
 LIFETIME_MARGIN = (0.10, 300.0)  # (fraction of the walltime, at most [s]) kept free at its end
 LIFETIME_STAGGER = (0.05, 240.0)  # (fraction, at most [s]): lifetimes spread by +- this
+RETIRE_RETRY = 5.0  # [s] between a retiring worker's tries to hand over what it holds
 # folders that each node of a cluster has its own of (or that live in its memory), and the
 # file system types that are this node's memory
 NODE_LOCAL_DIRS = ("/tmp", "/var/tmp", "/dev/shm", "/run", "/var/run")
@@ -177,12 +183,16 @@ def walltime_seconds(kind: str, text: Any) -> float:
     return float(((days * 24 + h) * 60 + m) * 60 + s)
 
 
-def lifetime(walltime_s: float) -> tuple[float, float]:
-    """(worker lifetime, stagger) [s] for a job time limit: the latest retirement, lifetime +
-    stagger, comes ``LIFETIME_MARGIN`` before the walltime (module docstring)."""
+def lifetime(walltime_s: float) -> tuple[float, float, float]:
+    """(worker lifetime, stagger, deadline) [s from the job's start] for a job time limit.
+
+    A worker stops taking cases at lifetime ± stagger, so the latest comes
+    ``LIFETIME_MARGIN`` before the walltime; it leaves at the deadline, half of that margin
+    before the walltime, whether or not its case has finished (``Retirement``).
+    """
     margin = min(LIFETIME_MARGIN[0] * walltime_s, LIFETIME_MARGIN[1])
     stagger = min(LIFETIME_STAGGER[0] * walltime_s, LIFETIME_STAGGER[1])
-    return walltime_s - margin - stagger, stagger
+    return walltime_s - margin - stagger, stagger, walltime_s - margin / 2
 
 
 def _human(seconds: float) -> str:
@@ -201,9 +211,10 @@ class JobPlan:
         batch: what was asked for.
         cores, memory, walltime: ``jobqueue.<kind>.cores``, ``memory``, ``walltime``.
         min_jobs, max_jobs: adaptive scaling's bounds for this run.
-        lifetime, stagger: worker lifetime and its spread [s] (None: no walltime set, or
-            the site's own ``--lifetime`` in ``worker-extra-args``).
+        lifetime, stagger, deadline: a worker's lifetime, its spread and the time it leaves
+            at the latest [s from its job's start] (``lifetime``; None: no walltime set).
         worker_extra_args, job_script_prologue: the site's, with repose's added.
+        adaptive: the cluster's adaptive scaling, once started.
     """
 
     batch: BatchCluster
@@ -214,6 +225,7 @@ class JobPlan:
     max_jobs: int
     lifetime: float | None
     stagger: float | None
+    deadline: float | None
     worker_extra_args: list[str] = field(default_factory=list)
     job_script_prologue: list[str] = field(default_factory=list)
     adaptive: JobAdaptive | None = field(default=None, repr=False)  # set by start()
@@ -226,8 +238,10 @@ class JobPlan:
 
     def describe(self) -> str:
         """One line: the batch system, the jobs and their workers, the lifetimes."""
-        life = (f"worker lifetime {_human(self.lifetime)} ± {_human(self.stagger or 0)} "
-                f"(walltime {self.walltime})" if self.lifetime is not None
+        life = (f"workers retire from {_human(self.lifetime - (self.stagger or 0))} to "
+                f"{_human(self.lifetime + (self.stagger or 0))}, leave by "
+                f"{_human(self.deadline or 0)} (walltime {self.walltime})"
+                if self.lifetime is not None
                 else f"walltime {self.walltime or 'not set'}, no worker lifetime")
         workers = f"{self.cores} worker" + ("s" if self.cores > 1 else "")
         return (f"{CLASSES[self.batch.kind]} (dask-jobqueue): {self.min_jobs} to "
@@ -242,7 +256,7 @@ class JobPlan:
 
     def start(self, worker_retries: int) -> Any:
         """The dask-jobqueue cluster, scaling adaptively between the plan's bounds
-        (``JobAdaptive``); no job is submitted before a task (``probe_store``) asks for one."""
+        (``JobAdaptive``); no job is submitted before a task (``prepare``) asks for one."""
         import dask
 
         cls = _cluster_class(self.batch.kind)
@@ -260,9 +274,10 @@ class JobPlan:
                                       minimum_jobs=self.min_jobs, maximum_jobs=self.max_jobs)
         return cluster
 
-    def probe_store(self, client: Any, store_root: Path, say: Callable[[str], None]) -> None:
-        """Prove on the first job that the jobs see this store and run this code, before any
-        case; refuse the run when jobs end or are refused before any worker came.
+    def prepare(self, client: Any, store_root: Path, say: Callable[[str], None]) -> None:
+        """Give every worker its ``Retirement``; prove on the first job that the jobs see
+        this store and run this code, before any case; refuse the run when jobs end or are
+        refused before any worker came.
 
         The run writes a random token under ``STORE/probes/``; a task on the first worker
         (``probe_worker``) reads it and writes it back beside it; the run reads the reply. The
@@ -274,6 +289,9 @@ class JobPlan:
                 another code version, a submission refused or ``EARLY_ENDS`` jobs ended before
                 their workers came; naming the host, the job ids or the batch system's words.
         """
+        if self.lifetime is not None:
+            client.register_plugin(Retirement(self.lifetime, self.stagger or 0.0,
+                                              self.deadline or self.lifetime))
         d = Path(store_root) / PROBE_DIR
         d.mkdir(parents=True, exist_ok=True)
         name, token = uuid.uuid4().hex[:12], uuid.uuid4().hex
@@ -392,17 +410,90 @@ async def queue_states(kind: str, job_ids: list[str]) -> set[str] | None:
     return live
 
 
-class JobAdaptive(Adaptive):
-    """dask's adaptive scaling, which also replaces the jobs whose workers never came.
+def _job_start() -> float:
+    """When this worker's job started [s, epoch]: the oldest of this process, its nanny and
+    the job script that started them."""
+    import psutil
 
-    A job whose workers left the scheduler (cancelled, preempted, past its walltime, node
-    lost) is dropped by the cluster after ``distributed.deploy.lost-worker-timeout`` and
-    adaptive scaling submits a new one. A job that ends before its worker reached the
-    scheduler (cancelled or preempted while queued or starting, a worker that cannot start
-    there) sends no such news: the cluster waited for it for ever. So every
-    ``JOB_CHECK_INTERVAL`` the batch system is asked (``queue_states``) about the jobs whose
-    workers have not come yet; one that ended is dropped, and the next adapt submits another.
-    A refused submission is dropped likewise (and tried again at the next check).
+    p: Any = psutil.Process()
+    times = []
+    for _ in range(3):
+        if p is None:
+            break
+        times.append(p.create_time())
+        p = p.parent()
+    return min(times)
+
+
+class Retirement(WorkerPlugin):
+    """A worker's end before its job's walltime, without interrupting a case.
+
+    At its lifetime (± the stagger, counted from its job's start) the worker stops taking
+    cases (status closing_gracefully: the scheduler sends it no more, and ``JobAdaptive`` asks
+    for a job to replace it), finishes the case it runs, and retires: the scheduler moves what
+    it holds (packings) to another worker and removes it as expected, so a case it was given
+    and had not started goes elsewhere without counting as a worker death. A retirement needs
+    another worker to take what it holds: it is tried again every ``RETIRE_RETRY`` s until the
+    replacement has come; at ``deadline`` the worker leaves anyway (its job would be killed).
+    """
+
+    name = "repose-retirement"
+
+    def __init__(self, lifetime: float, stagger: float, deadline: float) -> None:
+        self.lifetime, self.stagger, self.deadline = lifetime, stagger, deadline
+        self._task: asyncio.Task[None] | None = None
+
+    def setup(self, worker: Any) -> None:
+        self._task = asyncio.ensure_future(self._retire(worker))
+
+    def teardown(self, worker: Any) -> None:
+        if self._task is not None:
+            self._task.cancel()
+
+    async def _retire(self, worker: Any) -> None:
+        import random
+
+        start = _job_start()
+        when = start + self.lifetime + random.uniform(-self.stagger, self.stagger)
+        await asyncio.sleep(max(0.0, when - time.time()))
+        if worker.status != Status.running:
+            return
+        worker.status = Status.closing_gracefully  # no more cases for this worker
+        logging.getLogger("distributed.worker").info(  # the worker's log, in its job's output
+            "Lifetime reached (repose): %d case(s) running, finished before retiring",
+            worker.state.executing_count)
+        end = start + self.deadline
+        while worker.state.executing_count and time.time() < end:
+            await asyncio.sleep(0.5)
+        while time.time() < end:
+            retired = await worker.scheduler.retire_workers(
+                workers=[worker.address], close_workers=False, remove=True,
+                stimulus_id=f"repose-lifetime-{time.time()}")
+            if retired:
+                break
+            await asyncio.sleep(RETIRE_RETRY)  # no other worker to take its packings yet
+        self._task = None  # closing tears this plugin down: it must not cancel the close
+        await worker.close(nanny=True, reason="repose-lifetime")
+
+
+class JobAdaptive(Adaptive):
+    """dask's adaptive scaling, which also replaces retiring workers and jobs that never came.
+
+    - A worker that retires at its lifetime (``Retirement``) is counted out of the target at
+      once: one more job is asked for while it finishes its case, and its job's place is
+      given up (not submitted again) once it has left. Adaptive scale-down never picks it.
+    - A job whose workers left the scheduler otherwise (cancelled, preempted, past its
+      walltime, node lost) is dropped by the cluster after
+      ``distributed.deploy.lost-worker-timeout`` and adaptive scaling submits a new one.
+    - A job that ends before its worker reached the scheduler (cancelled or preempted while
+      queued or starting, a worker that cannot start there) sends no such news: the cluster
+      waited for it for ever. So every ``JOB_CHECK_INTERVAL`` the batch system is asked
+      (``queue_states``) about the jobs whose workers have not come yet; one that ended is
+      dropped, and the next adapt submits another. A refused submission is dropped likewise
+      (and tried again at the next check).
+
+    The scheduler runs in this process (dask-jobqueue starts it here), so the workers'
+    states are read from it directly.
 
     Attributes:
         refused: the batch system's words for each refused submission.
@@ -415,18 +506,52 @@ class JobAdaptive(Adaptive):
         self.ended_early: list[str] = []
         self._came: set[str] = set()  # ids of jobs whose workers reached the scheduler
         self._said: set[int] = set()  # refused submissions already counted (id of the job)
+        self._retiring: set[str] = set()  # jobs whose workers retire by their lifetime
+        self._scaling_down: set[str] = set()  # worker names this scaling retires itself
         self._checked = time.monotonic()
         super().__init__(cluster, **kwargs)
 
+    def _workers_of(self) -> dict[str, set[str]]:
+        """Job name -> the names its workers have (a job of n processes has n)."""
+        spec = self.cluster.worker_spec  # type: ignore[attr-defined]
+        return {str(name): {f"{name}{g}" for g in s.get("group", [""])}
+                for name, s in spec.items()}
+
+    def _states(self) -> dict[str, Status]:
+        """Worker name -> its status on the scheduler."""
+        scheduler = self.cluster.scheduler  # type: ignore[attr-defined]
+        return {str(ws.name): ws.status for ws in scheduler.workers.values()}
+
+    async def safe_target(self) -> int:
+        target = await super().safe_target()
+        return int(target) + len(self._retiring)  # their replacements, beyond the bounds
+
+    async def workers_to_close(self, target: int) -> list[str]:
+        names = await super().workers_to_close(target)
+        retiring = set().union(*(self._workers_of().get(j, set()) for j in self._retiring))
+        return [n for n in names if n not in retiring]
+
+    async def scale_down(self, workers: Any) -> None:
+        self._scaling_down |= {str(w) for w in workers}
+        await super().scale_down(workers)
+
     async def adapt(self) -> None:
         cluster: Any = self.cluster  # a JobQueueCluster: .workers (jobs), .worker_spec
-        observed = {str(n) for n in self.observed}
+        states = self._states()
+        names = self._workers_of()
         waiting: dict[str, str] = {}
         refused: list[str] = []
         for name, job in list(cluster.workers.items()):
-            group = cluster.worker_spec.get(name, {}).get("group", [""])
-            if {f"{name}{g}" for g in group} & observed:
+            mine = names.get(str(name), {str(name)})
+            if mine & set(states):
                 self._came.add(str(job.job_id))
+                if any(states.get(w) == Status.closing_gracefully
+                       and w not in self._scaling_down for w in mine):
+                    self._retiring.add(str(name))
+            elif str(name) in self._retiring:  # retired and gone: its place is given up
+                self._retiring.discard(str(name))
+                cluster.worker_spec.pop(name, None)
+                await cluster.workers.pop(name).close()
             elif job.job_id is None and job.refusal:
                 refused.append(name)
                 if id(job) not in self._said:  # said at once; submitted again at a check
@@ -435,6 +560,7 @@ class JobAdaptive(Adaptive):
                     log.warning("%s job submission refused: %s", self.kind, job.refusal)
             elif job.job_id is not None and str(job.job_id) not in self._came:
                 waiting[str(job.job_id)] = name
+        self._scaling_down &= set(states)
         now = time.monotonic()
         if (waiting or refused) and now - self._checked >= JOB_CHECK_INTERVAL:
             self._checked = now
@@ -455,7 +581,7 @@ def plan(batch: BatchCluster, n_cases: int) -> JobPlan:
 
     Raises:
         RunError: ``cores`` or ``memory`` not set, a walltime in the wrong format, or
-            ``--lifetime-restart`` among the worker options; naming the configuration key.
+            distributed's lifetime options among the worker's; naming the configuration key.
     """
     kind = batch.kind
     cores, memory = _config(kind, "cores"), _config(kind, "memory")
@@ -468,23 +594,25 @@ def plan(batch: BatchCluster, n_cases: int) -> JobPlan:
     if isinstance(cores, bool) or not isinstance(cores, int) or cores < 1:
         raise RunError(f"jobqueue.{kind}.cores = {cores!r}: allowed: an integer >= 1")
     args = [str(a) for a in (_config(kind, "worker-extra-args") or [])]
-    if "--lifetime-restart" in args:
-        raise RunError(f"jobqueue.{kind}.worker-extra-args has --lifetime-restart: it restarts "
-                       "a worker inside its job, which the walltime then kills; allowed: "
-                       "without it (repose sets the lifetimes so that jobs are replaced)")
+    own = [a for a in args if a.split("=")[0] in
+           ("--lifetime", "--lifetime-stagger", "--lifetime-restart")]
+    if own:
+        raise RunError(
+            f"jobqueue.{kind}.worker-extra-args has {own[0].split('=')[0]}: repose retires its "
+            "workers itself, from the walltime, without interrupting a case (distributed's "
+            "lifetime leaves in the middle of one and counts it as a worker death; "
+            "--lifetime-restart restarts the worker inside a job the walltime then kills); "
+            "allowed: without distributed's lifetime options")
     walltime = _config(kind, "walltime")
-    life = stagger = None
+    life = stagger = end = None
     if walltime is not None:
-        w = walltime_seconds(kind, walltime)
-        if not any(a == "--lifetime" or a.startswith("--lifetime=") for a in args):
-            life, stagger = lifetime(w)
-            args += ["--lifetime", f"{life:.0f}s", "--lifetime-stagger", f"{stagger:.0f}s"]
+        life, stagger, end = lifetime(walltime_seconds(kind, walltime))
     prologue = [str(line) for line in (_config(kind, "job-script-prologue") or [])]
     prologue += [f"export {k}={v}" for k, v in WORKER_ENV.items()]
     needed = max(1, math.ceil(n_cases / cores))
     top = needed if batch.max_jobs is None else min(batch.max_jobs, needed)
     return JobPlan(batch, cores, str(memory), None if walltime is None else str(walltime),
-                   min(batch.min_jobs, top), top, life, stagger, args, prologue)
+                   min(batch.min_jobs, top), top, life, stagger, end, args, prologue)
 
 
 def _mount(path: Path) -> tuple[str, str]:
@@ -512,7 +640,7 @@ def check_store(store_root: Path, batch: BatchCluster) -> None:
     mistake: a store in a folder that each node has its own of (``NODE_LOCAL_DIRS``, the
     run's ``$TMPDIR``) or in this node's memory (tmpfs). The jobs would then write every case
     where this run cannot read it. ``batch.shared_store`` says the folder is shared (a
-    single-node cluster). ``probe_store`` then checks the real thing on the first job.
+    single-node cluster). ``JobPlan.prepare`` then checks the real thing on the first job.
 
     Raises:
         RunError: naming the store, why, and what is allowed.

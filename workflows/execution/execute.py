@@ -336,7 +336,7 @@ def run_study(
     Raises:
         RunError: a bad worker count, an unreachable scheduler, an ``archive_path`` that
             is another file (``check_output``), or a store that ``batch``'s jobs cannot see
-            (``clusters.check_store``, ``clusters.probe_store``), before anything is written.
+            (``clusters.check_store``, ``JobPlan.prepare``), before anything is written.
         Interrupted: Ctrl-C or SIGTERM (as ``KeyboardInterrupt``), after the archive of what
             is done was written.
         RunStopped: a store or archive write failed (full disk); what could be written was.
@@ -519,7 +519,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
         progress.message(f"running on {where}; " + (f"dashboard {dash}" if dash else
                                                      "no dashboard (needs bokeh)"))
         if jobs is not None:  # the jobs see the store and run this code, or nothing runs
-            jobs.probe_store(client, store.root, progress.message)
+            jobs.prepare(client, store.root, progress.message)
         token = run_id
         futures: dict[Any, tuple[str, Any]] = {}
         for stage_id, group in _by_stage(todo).items():

@@ -48,11 +48,14 @@ def test_a_walltime_in_another_format_is_refused_naming_the_key(kind, text):
 
 @pytest.mark.parametrize("walltime", [60.0, 1800.0, 3600.0, 86400.0])
 def test_every_worker_retires_before_the_walltime_with_time_to_spare(walltime):
-    life, stagger = clusters.lifetime(walltime)
-    # distributed draws each worker's lifetime in life ± stagger: the latest leaves the end
-    # of the walltime free (start-up, retirement), the earliest uses most of it
-    assert walltime - (life + stagger) == pytest.approx(min(0.1 * walltime, 300.0))
+    life, stagger, deadline = clusters.lifetime(walltime)
+    # each worker stops taking cases at life ± stagger: the latest leaves the end of the
+    # walltime free (start-up, the last case, handing over), the earliest uses most of it;
+    # it leaves by the deadline, before the batch system would kill it
+    margin = min(0.1 * walltime, 300.0)
+    assert walltime - (life + stagger) == pytest.approx(margin)
     assert 0 < stagger and life - stagger >= 0.8 * walltime
+    assert life + stagger < deadline == pytest.approx(walltime - margin / 2)
 
 
 def test_repose_adds_one_thread_per_worker_lifetimes_and_the_numba_env(site):
@@ -62,7 +65,9 @@ def test_repose_adds_one_thread_per_worker_lifetimes_and_the_numba_env(site):
     assert "#SBATCH -p short" in script and "#SBATCH -A granular" in script
     assert "#SBATCH -t 01:00:00" in script and "#SBATCH --cpus-per-task=2" in script
     assert "--nthreads 1" in script and "--nworkers 2" in script
-    assert "--lifetime 3120s --lifetime-stagger 180s" in script  # 52 ± 3 min in 1 h
+    assert "--lifetime" not in script  # repose's Retirement, not distributed's
+    assert (jobs.lifetime, jobs.stagger, jobs.deadline) == (3120, 180, 3450)  # 52 ± 3 min
+    assert "workers retire from 49.0 min to 55.0 min, leave by 57.5 min" in jobs.describe()
     for k, v in WORKER_ENV.items():
         assert f"export {k}={v}" in script
     assert clusters.PLACEHOLDER_SCHEDULER in script
@@ -70,13 +75,15 @@ def test_repose_adds_one_thread_per_worker_lifetimes_and_the_numba_env(site):
     assert plan(BatchCluster("slurm", min_jobs=3), 2).min_jobs == 1  # bounded by the study
 
 
-def test_the_sites_own_lifetime_is_kept_and_lifetime_restart_refused(site):
-    with dask.config.set({"jobqueue.slurm.worker-extra-args": ["--lifetime", "20m"]}):
-        jobs = plan(BatchCluster("slurm"), 2)
-    assert jobs.worker_extra_args == ["--lifetime", "20m"] and jobs.lifetime is None
-    with dask.config.set({"jobqueue.slurm.worker-extra-args": ["--lifetime-restart"]}), \
-            pytest.raises(RunError, match="--lifetime-restart: it restarts a worker inside"):
+@pytest.mark.parametrize("args", [["--lifetime", "20m"], ["--lifetime=1h"],
+                                  ["--lifetime-stagger", "2m"], ["--lifetime-restart"]])
+def test_distributeds_own_lifetime_options_are_refused(site, args):
+    with dask.config.set({"jobqueue.slurm.worker-extra-args": args}), \
+            pytest.raises(RunError, match=rf"worker-extra-args has {args[0].split('=')[0]}: "
+                                          "repose retires its workers itself"):
         plan(BatchCluster("slurm"), 2)
+    with dask.config.set({"jobqueue.slurm.worker-extra-args": ["--resources", "x=1"]}):
+        assert plan(BatchCluster("slurm"), 2).worker_extra_args == ["--resources", "x=1"]
 
 
 def test_cores_and_memory_must_be_set():
@@ -136,7 +143,7 @@ def test_cli_dry_run_prints_the_job_script_and_submits_nothing(tmp_path):
     assert "study tiny: 4 cases, 0 already in" in r.stdout
     assert "would run on PBSCluster (dask-jobqueue): 0 to 1 jobs" in r.stdout, r.stdout
     assert "#PBS -q workq" in r.stdout and "#PBS -l walltime=02:00:00" in r.stdout
-    assert "--nworkers 4" in r.stdout and "--lifetime 6660s" in r.stdout
+    assert "--nworkers 4" in r.stdout and "leave by 117.5 min (walltime 02:00:00)" in r.stdout
     assert not (tmp_path / "a.nc").exists() and not (tmp_path / "s" / "cases").exists()
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -15,12 +16,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from slurm_node import SlurmNode, unavailable
 from study_helpers import REPO, TINY, cli_env, lock_holders, record_files
 
 from workflows.archive.dataset import open_archive
+from workflows.execution.clusters import BatchCluster
 from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
@@ -262,22 +265,15 @@ def test_a_store_the_jobs_do_not_see_is_refused_before_any_case_runs(slurm, tmp_
     assert _live_jobs(slurm) == []
 
 
-
 def test_the_cluster_closes_with_a_cancelled_job_still_referenced(slurm, tmp_path,
                                                                   monkeypatch):
     import dask
     from distributed import Client
 
-    from workflows.execution.clusters import BatchCluster, plan
+    from workflows.execution.clusters import plan
 
     monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
-    settings = {k.removeprefix("DASK_JOBQUEUE__SLURM__").lower().replace("_", "-"): v
-                for k, v in _env(slurm, tmp_path).items()
-                if k.startswith("DASK_JOBQUEUE__SLURM__")}
-    settings["cores"] = 1
-    settings["scheduler-options"] = json.loads(settings["scheduler-options"])
-    with dask.config.set({"jobqueue.slurm": settings,
-                          "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}):
+    with dask.config.set(_site_config(slurm, tmp_path)):
         cluster = plan(BatchCluster("slurm", max_jobs=1), 1).start(worker_retries=2)
         client = Client(cluster)
         try:
@@ -343,4 +339,41 @@ def test_jobs_that_cannot_start_a_worker_stop_the_run_before_any_case(
     assert said in r.stderr and "nothing was run" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
     assert list((store / "cases").glob("*.json")) == []
+    assert _live_jobs(slurm) == []
+
+
+def _site_config(node: SlurmNode, tmp: Path, **extra: Any) -> dict[str, Any]:
+    """``_env``'s jobqueue settings as dask configuration (for a run in this process)."""
+    settings: dict[str, Any] = {
+        k.removeprefix("DASK_JOBQUEUE__SLURM__").lower().replace("_", "-"): v
+        for k, v in _env(node, tmp).items() if k.startswith("DASK_JOBQUEUE__SLURM__")}
+    settings["cores"] = 1
+    settings["scheduler-options"] = json.loads(settings["scheduler-options"])
+    settings.update(extra)
+    return {"jobqueue.slurm": settings,
+            "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}
+
+
+def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp_path,
+                                                                      monkeypatch):
+    import dask
+
+    from workflows.execution import clusters, execute
+
+    # lifetimes of 8 ± 1 s (a 2 min walltime's would be 1.7 min: too long for a test), the
+    # same retirement as any: stop taking cases, finish the running one, hand over, leave
+    monkeypatch.setattr(clusters, "lifetime", lambda walltime: (8.0, 1.0, 100.0))
+    monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
+    study = load_study(TINY, ["protocol.rate=0.005"])  # 4 cases of a few seconds
+    with dask.config.set(_site_config(slurm, tmp_path, walltime="00:02:00")):
+        summary = execute.run_study(study, tmp_path / "a.nc", stream=None, batch=BatchCluster(
+            "slurm", max_jobs=2, shared_store=True))
+    assert (summary.n_ok, summary.n_failed) == (4, 0), summary.failures
+    logs = {p.stem: p.read_text() for p in (tmp_path / "jobs").glob("dask-worker-*.err")}
+    retired = [t for t in logs.values() if "Reason: repose-lifetime" in t]
+    assert len(retired) >= 2, "workers did not retire by their lifetime"
+    # at least one was in the middle of a case then, and finished it
+    assert any(re.search(r"Lifetime reached \(repose\): [1-9] case", t) for t in retired)
+    for name, text in logs.items():  # no case interrupted, no job killed by its walltime
+        assert "Task cancelled" not in text and "TIME LIMIT" not in text, name
     assert _live_jobs(slurm) == []
