@@ -360,9 +360,10 @@ def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp
 
     from workflows.execution import clusters, execute
 
-    # lifetimes of 8 ± 1 s (a 2 min walltime's would be 1.7 min: too long for a test), the
-    # same retirement as any: stop taking cases, finish the running one, hand over, leave
-    monkeypatch.setattr(clusters, "lifetime", lambda walltime: (8.0, 1.0, 100.0))
+    # lifetimes of 20 ± 1 s from the job's start (a 2 min walltime's would be 1.7 min: too
+    # long for a test; a worker takes up to 10 s to start on a loaded machine), the same
+    # retirement as any: stop taking cases, finish the running one, hand over, leave
+    monkeypatch.setattr(clusters, "lifetime", lambda walltime: (20.0, 1.0, 100.0))
     monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
     study = load_study(TINY, ["protocol.rate=0.005"])  # 4 cases of a few seconds
     with dask.config.set(_site_config(slurm, tmp_path, walltime="00:02:00")):
