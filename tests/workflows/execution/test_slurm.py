@@ -15,6 +15,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +77,29 @@ def _cli(args: list[str], env: dict[str, str], timeout: float = 300
                           env=env, capture_output=True, text=True, timeout=timeout)
 
 
+@contextmanager
+def _running(env: dict[str, str], tmp: Path, *args: str) -> Iterator[
+        tuple[subprocess.Popen, Path]]:
+    """``repose run TINY -o TMP/a.nc --cluster slurm --shared-store ARGS`` in a session of its
+    own (a Ctrl-C to its group reaches it alone); killed at the end if it still runs.
+
+    Yields:
+        (the process, the file its stderr goes to).
+    """
+    log = tmp / "run.log"
+    cmd = [sys.executable, "-m", "workflows.cli", "run", str(TINY), "-o", str(tmp / "a.nc"),
+           "--cluster", "slurm", "--shared-store", *args]
+    with log.open("w") as err:
+        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=err,
+                                text=True, start_new_session=True)
+    try:
+        yield proc, log
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 def _live_jobs(node: SlurmNode, within: float = 15.0) -> list[tuple[str, str]]:
     """The node's jobs still pending or running after ``within`` seconds (scancel is
     asynchronous: a cancelled job leaves RUNNING within a second or two)."""
@@ -124,12 +149,7 @@ def test_a_study_on_slurm_gives_the_local_results_and_releases_its_jobs(slurm, t
 def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_twice(
         slurm, tmp_path):
     env = _env(slurm, tmp_path)
-    out, store, log = tmp_path / "a.nc", tmp_path / "store", tmp_path / "run.log"
-    cmd = [sys.executable, "-m", "workflows.cli", "run", str(TINY), "-o", str(out),
-           "--cluster", "slurm", "--shared-store", "--max-jobs", "2", *SLOW]
-    with log.open("w") as err:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=err,
-                                text=True, start_new_session=True)
+    out, store = tmp_path / "a.nc", tmp_path / "store"
     case_ids = {c.case_id for c in load_study(TINY, SLOW[1::2]).cases}
     held_by_job: dict[str, set[str]] = {}  # job -> case ids its workers held claims on
 
@@ -145,7 +165,7 @@ def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_tw
                     held_by_job.setdefault(job, set()).add(key)
         return now
 
-    try:
+    with _running(env, tmp_path, "--max-jobs", "2", *SLOW) as (proc, log):
         deadline = time.monotonic() + 240
         target = None
         while proc.poll() is None and time.monotonic() < deadline:
@@ -164,10 +184,6 @@ def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_tw
             watch_claims()
             time.sleep(0.05)
         stdout, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     text = log.read_text()
     assert proc.returncode == 0, text
     assert "8 ok, 0 failed" in stdout, stdout + text
@@ -190,13 +206,8 @@ def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_tw
 
 def test_ctrl_c_stops_the_run_and_releases_every_job(slurm, tmp_path):
     env = _env(slurm, tmp_path)
-    out, store, log = tmp_path / "a.nc", tmp_path / "store", tmp_path / "run.log"
-    cmd = [sys.executable, "-m", "workflows.cli", "run", str(TINY), "-o", str(out),
-           "--cluster", "slurm", "--shared-store", "--max-jobs", "2", *SLOW]
-    with log.open("w") as err:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=err,
-                                text=True, start_new_session=True)
-    try:
+    store = tmp_path / "store"
+    with _running(env, tmp_path, "--max-jobs", "2", *SLOW) as (proc, log):
         deadline = time.monotonic() + 240
         while proc.poll() is None and time.monotonic() < deadline:
             if list((store / "cases").glob("*.json")) and slurm.jobs("running"):
@@ -205,10 +216,6 @@ def test_ctrl_c_stops_the_run_and_releases_every_job(slurm, tmp_path):
         assert proc.poll() is None, "the run ended before Ctrl-C: " + log.read_text()
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: the whole group
         proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     text = log.read_text()
     assert proc.returncode == 130, text
     assert "stopped (SIGINT): archive of" in text and "Traceback" not in text, text
@@ -296,13 +303,7 @@ def test_the_cluster_closes_with_a_cancelled_job_still_referenced(slurm, tmp_pat
 
 def test_a_job_cancelled_before_its_worker_came_is_replaced(slurm, tmp_path):
     env = _env(slurm, tmp_path)
-    out, log = tmp_path / "a.nc", tmp_path / "run.log"
-    cmd = [sys.executable, "-m", "workflows.cli", "run", str(TINY), "-o", str(out),
-           "--cluster", "slurm", "--shared-store", "-q"]
-    with log.open("w") as err:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=err,
-                                text=True, start_new_session=True)
-    try:
+    with _running(env, tmp_path, "-q") as (proc, log):
         deadline = time.monotonic() + 120
         first = None
         while proc.poll() is None and first is None and time.monotonic() < deadline:
@@ -312,10 +313,6 @@ def test_a_job_cancelled_before_its_worker_came_is_replaced(slurm, tmp_path):
         assert first is not None, "no job was submitted: " + log.read_text()
         slurm.scancel(first)  # its worker takes seconds to start: it never reached the run
         stdout, _ = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     text = log.read_text()
     assert proc.returncode == 0, text
     assert "4 ok, 0 failed" in stdout, stdout + text
