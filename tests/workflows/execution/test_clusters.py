@@ -19,13 +19,17 @@ from workflows.execution.clusters import BatchCluster, plan, walltime_seconds
 from workflows.execution.errors import RunError
 from workflows.execution.execute import WORKER_ENV
 
+# dask-jobqueue's defaults loaded before any dask.config.set: leaving a set that began before
+# they were loaded drops them with everything else it did not find
+clusters._jobqueue()
 SITE = {"cores": 2, "memory": "4GB", "walltime": "01:00:00", "queue": "short",
         "account": "granular"}
 
 
 @pytest.fixture
 def site():
-    with dask.config.set({"jobqueue.slurm": SITE}):
+    # key by key: a whole 'jobqueue.slurm' would replace dask-jobqueue's defaults
+    with dask.config.set({f"jobqueue.slurm.{k}": v for k, v in SITE.items()}):
         yield
 
 
@@ -145,6 +149,15 @@ def test_cli_dry_run_prints_the_job_script_and_submits_nothing(tmp_path):
     assert "#PBS -q workq" in r.stdout and "#PBS -l walltime=02:00:00" in r.stdout
     assert "--nworkers 4" in r.stdout and "leave by 117.5 min (walltime 02:00:00)" in r.stdout
     assert not (tmp_path / "a.nc").exists() and not (tmp_path / "s" / "cases").exists()
+
+
+def test_cli_dry_run_without_a_batch_cluster_says_where_it_would_run(tmp_path):
+    r = repose_cli("run", str(TINY), "-o", str(tmp_path / "a.nc"), "--workers", "2",
+                   "--dry-run")
+    assert r.returncode == 0, r.stderr
+    assert "would run on a LocalCluster of 2 workers (1 thread each); nothing was run" \
+        in r.stdout, r.stdout
+    assert not (tmp_path / "a.nc").exists() and not (tmp_path / "store").exists()
 
 
 @pytest.mark.parametrize(("args", "said"), [

@@ -25,11 +25,13 @@ from slurm_node import SlurmNode, unavailable
 from study_helpers import REPO, TINY, cli_env, lock_holders, record_files
 
 from workflows.archive.dataset import open_archive
+from workflows.execution import clusters
 from workflows.execution.clusters import BatchCluster
 from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
 pytestmark = pytest.mark.cluster
+clusters._jobqueue()  # its defaults before any dask.config.set here (test_clusters says why)
 
 # the tiny study, slower (about 3 s per case) and twice as many cases: a job can be cancelled
 # while its worker computes one, with cases left for a replacement job
@@ -347,7 +349,8 @@ def _site_config(node: SlurmNode, tmp: Path, **extra: Any) -> dict[str, Any]:
     settings["cores"] = 1
     settings["scheduler-options"] = json.loads(settings["scheduler-options"])
     settings.update(extra)
-    return {"jobqueue.slurm": settings,
+    # key by key: a whole 'jobqueue.slurm' would replace dask-jobqueue's defaults
+    return {**{f"jobqueue.slurm.{k}": v for k, v in settings.items()},
             "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}
 
 
@@ -355,7 +358,7 @@ def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp
                                                                       monkeypatch):
     import dask
 
-    from workflows.execution import clusters, execute
+    from workflows.execution import execute
 
     # lifetimes of 20 ± 1 s from the job's start (a 2 min walltime's would be 1.7 min: too
     # long for a test; a worker takes up to 10 s to start on a loaded machine), the same
