@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from fault_helpers import lock_holders, record_files
 from slurm_node import SlurmNode, unavailable
-from study_helpers import REPO, TINY, cli_env, lock_holders, record_files
+from study_helpers import REPO, TINY, cli_env
 
 from workflows.archive.dataset import open_archive
 from workflows.execution import clusters
@@ -30,8 +31,10 @@ from workflows.execution.clusters import BatchCluster
 from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
-pytestmark = pytest.mark.cluster
-clusters._jobqueue()  # its defaults before any dask.config.set here (test_clusters says why)
+pytestmark = [pytest.mark.faults, pytest.mark.cluster]
+# dask-jobqueue's defaults loaded before any dask.config.set here: leaving a set begun before
+# they were loaded drops them
+clusters._jobqueue()
 
 # the tiny study, slower (about 3 s per case) and twice as many cases: a job can be cancelled
 # while its worker computes one, with cases left for a replacement job
