@@ -17,7 +17,8 @@ What repose chooses, and why:
   adaptive scaling also replaces a job whose workers left and did not come back within
   ``distributed.deploy.lost-worker-timeout`` (cancelled, preempted, past its walltime, node
   lost): the scheduler gives that job's cases to other workers (a case runs under its claim,
-  ``claims``, so none is computed twice) and a new job is submitted;
+  ``claims``, so none is computed twice) and a new job is submitted; ``JobAdaptive`` adds the
+  jobs that ended before their worker came, which dask does not notice (SLURM: ``squeue``);
 - worker lifetimes below the walltime (``Retirement``, a worker plugin): at its lifetime a
   worker stops taking cases, a job to replace it is asked for (``JobAdaptive``), it finishes
   the case it runs and retires, handing its packings to another worker, before the batch
