@@ -552,7 +552,7 @@ class JobAdaptive(Adaptive):
             elif str(name) in self._retiring:  # retired and gone: its place is given up
                 self._retiring.discard(str(name))
                 cluster.worker_spec.pop(name, None)
-                await cluster.workers.pop(name).close()
+                await self._drop(name)
             elif job.job_id is None and job.refusal:
                 refused.append(name)
                 if id(job) not in self._said:  # said at once; submitted again at a check
@@ -571,10 +571,17 @@ class JobAdaptive(Adaptive):
                 self.ended_early.append(job_id)
                 log.warning("job %s ended before its worker came; submitting another", job_id)
             for name in refused + [waiting[j] for j in ended]:
-                job = cluster.workers.pop(name)
-                self._said.discard(id(job))
-                await job.close()
+                await self._drop(name)
         await super().adapt()
+
+    async def _drop(self, name: str) -> None:
+        """Forget a job (cancelled if it still runs); the next adapt submits another in its
+        place unless its place was given up. The cluster itself may have dropped it
+        meanwhile (its lost-worker timeout)."""
+        job = self.cluster.workers.pop(name, None)  # type: ignore[attr-defined]
+        if job is not None:
+            self._said.discard(id(job))
+            await job.close()
 
 
 def plan(batch: BatchCluster, n_cases: int) -> JobPlan:
