@@ -9,6 +9,7 @@ script dask-jobqueue would submit (``--dry-run``), ``JobPlan.start()`` the runni
 ``JobPlan.prepare`` proves, on the first job, that they do (before any case runs).
 
 What repose chooses, and why:
+
 - one case per worker thread: ``processes = cores``, so each worker process has one thread and
   runs one case at a time on one Numba thread (``execute.WORKER_ENV`` exported in the job
   script); the kernels hold the GIL, so threads of one process would take turns;
