@@ -92,12 +92,19 @@ MODES: dict[str, tuple[dict[str, Any], int]] = {
     "parallel_2": ({"parallel": True}, 2),
     "half_sorted": ({"newton3": True}, 1),
     "half_unsorted": ({"newton3": True}, 1),
+    "half_friction": ({"newton3": True}, 1),
 }
 # Simulation keywords of a path (default: none)
 SIM_KW: dict[str, dict[str, bool]] = {"half_sorted": {"spatial_sort": True},
                                       "half_unsorted": {"spatial_sort": False}}
+# static friction (issue 19): ContactParams keywords of a path (default: the paper's model), the
+# scenes that also time it, and LAMMPS's frictional input (gran/hooke/history)
+FRICTION_MU = 0.3
+CONTACT_KW: dict[str, dict[str, float]] = {"half_friction": {"mu": FRICTION_MU}}
+FRICTION_SCENES = QUICK_SCENES
 REPO = Path(__file__).resolve().parent.parent
 REPO_INPUT = REPO / "benchmarks" / "lammps" / "in.pile"
+HISTORY_INPUT = REPO / "benchmarks" / "lammps" / "in.pile.history"
 
 
 # --------------------------------------------------------------------------- geometry
@@ -340,12 +347,13 @@ def _set_threads(n: int) -> int:
 
 
 def time_engine(state0, steps: int, run_kw: dict, threads: int = 1,
-                sim_kw: dict | None = None) -> dict:
+                sim_kw: dict | None = None, contact_kw: dict | None = None) -> dict:
     """One timed run of a fresh Simulation on a copy of state0 (compile done beforehand)."""
     from engine import ContactParams, RunParams, Simulation
 
     used = _set_threads(threads)
-    sim = Simulation(state0.copy(), ContactParams(), RunParams(dt=DT, **run_kw), **(sim_kw or {}))
+    sim = Simulation(state0.copy(), ContactParams(**(contact_kw or {})),
+                     RunParams(dt=DT, **run_kw), **(sim_kw or {}))
     r0 = sim.counters.rebuilds
     c0 = time.process_time()
     t0 = time.perf_counter()
@@ -359,12 +367,13 @@ def time_engine(state0, steps: int, run_kw: dict, threads: int = 1,
             "rebuilds_per_1000": 1000.0 * (sim.counters.rebuilds - r0) / steps}
 
 
-def warm(state0, run_kw: dict, threads: int = 1, sim_kw: dict | None = None) -> None:
+def warm(state0, run_kw: dict, threads: int = 1, sim_kw: dict | None = None,
+         contact_kw: dict | None = None) -> None:
     """Compile (or load) the kernels of one path and touch the scene's memory."""
     from engine import ContactParams, RunParams, Simulation
 
     _set_threads(threads)
-    Simulation(state0.copy(), ContactParams(), RunParams(dt=DT, **run_kw),
+    Simulation(state0.copy(), ContactParams(**(contact_kw or {})), RunParams(dt=DT, **run_kw),
                **(sim_kw or {})).run(WARMUP_STEPS)
     _set_threads(1)
 
@@ -397,11 +406,14 @@ def lammps_version(lmp: str) -> str:
 
 def time_lammps(lmp: str, inp: Path, data: Path, shape: str, steps: int, n_mobile: int,
                 workdir: Path) -> dict:
-    """One serial LAMMPS run; the figure is its 'Loop time' (set-up excluded)."""
+    """One serial LAMMPS run of ``inp`` (in.pile: gran/hooke; in.pile.history:
+    gran/hooke/history); the figure is its 'Loop time' (set-up excluded)."""
     log = workdir / "log.lammps"
     cmd = [lmp, "-in", str(inp), "-log", str(log), "-screen", "none", "-var", "data", str(data),
            "-var", "scene", shape, "-var", "nrun", str(steps), "-var", "dt", str(DT),
-           "-var", "pair", "hooke", "-var", "nprep", "0", "-var", "out", "none"]
+           "-var", "nprep", "0", "-var", "out", "none"]
+    if inp.name == "in.pile":
+        cmd += ["-var", "pair", "hooke"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True,
@@ -427,6 +439,8 @@ def path_differences(state0, steps: int = 2000) -> dict:
 
     out = {}
     for label, (kw, threads) in MODES.items():
+        if label in CONTACT_KW:  # another force law: not a path of the same physics
+            continue
         _set_threads(threads)
         st = state0.copy()
         Simulation(st, ContactParams(), RunParams(dt=DT, **kw), **SIM_KW.get(label, {})).run(steps)
@@ -482,6 +496,37 @@ def skin_scan(states: dict, skins=(0.02, 0.04, 0.06, 0.08, 0.12, 0.16), reps: in
     return res
 
 
+def friction_ratios(plain: list[dict], fric: list[dict], lplain: list[dict],
+                    lfric: list[dict]) -> dict:
+    """Cost of static friction per element-step, ours and LAMMPS's: medians of wall and CPU
+    rates, the ratio of the medians (frictionless rate / frictional rate = cost ratio) and the
+    median of the per-repeat ratios (repeats are interleaved, so a pair shares the machine's
+    state); ours with friction against LAMMPS with history."""
+    def med(rr: list[dict], k: str) -> float:
+        return float(np.median([r[k] for r in rr]))
+
+    out: dict = {"mu": FRICTION_MU}
+    for label, a, b in (("ours", plain, fric), ("lammps", lplain, lfric)):
+        if not b:
+            continue
+        out[label] = {
+            "frictionless_element_steps_per_s": med(a, "element_steps_per_s"),
+            "friction_element_steps_per_s": med(b, "element_steps_per_s"),
+            "cost_ratio": med(a, "element_steps_per_s") / med(b, "element_steps_per_s"),
+            "cost_ratio_cpu": med(a, "cpu_element_steps_per_s")
+            / med(b, "cpu_element_steps_per_s"),
+            "paired_cost_ratio": float(np.median(
+                [x["element_steps_per_s"] / y["element_steps_per_s"]
+                 for x, y in zip(a, b, strict=True)])),
+        }
+    if lfric:
+        out["ours_vs_lammps_history"] = (med(fric, "element_steps_per_s")
+                                         / med(lfric, "element_steps_per_s"))
+        out["ours_vs_lammps_history_cpu"] = (med(fric, "cpu_element_steps_per_s")
+                                             / med(lfric, "cpu_element_steps_per_s"))
+    return out
+
+
 # --------------------------------------------------------------------------- driver
 def _git_commit() -> str:
     try:
@@ -493,7 +538,7 @@ def _git_commit() -> str:
 
 def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammps: bool = True,
                  *, lammps_bin: str | None = None, lammps_data: str | None = None,
-                 compile_time: bool = True, skins: bool = False,
+                 compile_time: bool = True, skins: bool = False, friction: bool = True,
                  scenes: tuple[str, ...] | None = None, log=None) -> dict:
     """Run the engine benchmark; return every figure as a JSON-ready dict.
 
@@ -506,6 +551,8 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
         lammps_data: folder of LAMMPS-prepared data files to read the scenes from.
         compile_time: measure cold vs warm compile in subprocesses.
         skins: also scan the neighbour skin on the N = 700 scenes.
+        friction: on the FRICTION_SCENES also time the frictional path (mu = FRICTION_MU) and
+            LAMMPS gran/hooke/history (in.pile.history), interleaved with the rest.
         scenes: scene keys to run (default: DEFAULT_SCENES, or QUICK_SCENES with quick).
         log: progress printer (default: stderr).
     """
@@ -553,8 +600,10 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
             shape, _, n_el, _, steps = SCENES[key]
             # the prange path is for one big scene: at N = 700 a step is ~10 us, less than the
             # cost of waking a thread team three times per step
+            with_friction = friction and key in FRICTION_SCENES
             mode_names = serial_names + (["parallel_1", "parallel_2"]
                                          if threads and n_el >= PARALLEL_MIN_N else [])
+            mode_names += ["half_friction"] if with_friction else []
             path, info = prepare_scene(key, Path(lammps_data) if lammps_data else None, log)
             state0 = load_scene(path, shape)
             res["scenes"][key] = {**list_stats(state0), "n_mobile": state0.n_mobile,
@@ -563,19 +612,26 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
                                   "data_file": str(path), **info}
             for m in mode_names:
                 kw, nt = MODES[m]
-                warm(state0, kw, nt, SIM_KW.get(m))
+                warm(state0, kw, nt, SIM_KW.get(m), CONTACT_KW.get(m))
             runs: dict[str, list[dict]] = {m: [] for m in mode_names}
             lruns: list[dict] = []
+            lruns_h: list[dict] = []
             for r in range(reps):
                 for m in mode_names:
                     kw, nt = MODES[m]
-                    runs[m].append(time_engine(state0, steps, kw, nt, SIM_KW.get(m)))
+                    runs[m].append(time_engine(state0, steps, kw, nt, SIM_KW.get(m),
+                                               CONTACT_KW.get(m)))
                 if lmp and inp is not None:
                     lruns.append(time_lammps(lmp, inp, path, shape, steps, state0.n_mobile,
                                              work))
+                    if with_friction:
+                        lruns_h.append(time_lammps(lmp, HISTORY_INPUT, path, shape, steps,
+                                                   state0.n_mobile, work))
                 log(f"{key} rep {r + 1}/{reps}: " + ", ".join(
                     f"{m} {runs[m][-1]['element_steps_per_s'] / 1e6:.1f} M/s" for m in mode_names)
-                    + (f", LAMMPS {lruns[-1]['element_steps_per_s'] / 1e6:.1f} M/s" if lmp else ""))
+                    + (f", LAMMPS {lruns[-1]['element_steps_per_s'] / 1e6:.1f} M/s" if lmp else "")
+                    + (f", LAMMPS history {lruns_h[-1]['element_steps_per_s'] / 1e6:.1f} M/s"
+                       if lruns_h else ""))
             modes = {}
             for m in mode_names:
                 rates = [x["element_steps_per_s"] for x in runs[m]]
@@ -598,6 +654,9 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
                 modes["parallel_2"]["speedup_vs_parallel_1"] = p2 / p1
                 modes["parallel_2"]["efficiency_vs_best_serial"] = p2 / (2.0 * best)
             res["modes"][key] = modes
+            if with_friction:
+                res.setdefault("friction", {})[key] = friction_ratios(
+                    runs["half"], runs["half_friction"], lruns, lruns_h)
             rate = modes["half"]["element_steps_per_s"]
             res["element_steps_per_s"][key] = rate
             res["ns_per_element_step"][key] = 1e9 / rate
@@ -660,6 +719,24 @@ def format_report(res: dict) -> str:
             f"{f(m.get('half_sorted', {}).get('element_steps_per_s'))} "
             f"{f(m.get('half_unsorted', {}).get('element_steps_per_s'))} "
             f"{m.get('half_sorted', {}).get('paired_speedup_vs_unsorted', 0):6.2f}")
+    fr = res.get("friction")
+    if fr:
+        lines += ["", f"static friction (mu = {FRICTION_MU}; ours: half list; LAMMPS: "
+                  "gran/hooke/history vs gran/hooke), M el-steps/s and cost ratio "
+                  "frictionless rate / frictional rate (wall, paired, CPU):"]
+        for key, d in fr.items():
+            for label in ("ours", "lammps"):
+                if label in d:
+                    x = d[label]
+                    lines.append(
+                        f"  {key:20s} {label:6s} {x['frictionless_element_steps_per_s'] / 1e6:6.1f}"
+                        f" -> {x['friction_element_steps_per_s'] / 1e6:6.1f}  cost x "
+                        f"{x['cost_ratio']:.3f} / {x['paired_cost_ratio']:.3f} / "
+                        f"{x['cost_ratio_cpu']:.3f}")
+            if "ours_vs_lammps_history" in d:
+                lines.append(f"  {key:20s} ours with friction / LAMMPS with history: "
+                             f"{d['ours_vs_lammps_history']:.2f} (CPU "
+                             f"{d['ours_vs_lammps_history_cpu']:.2f})")
     pd = res.get("path_differences_mono_700_hex")
     if pd:
         lines += ["", "max |dpos| vs serial full list after "
@@ -697,6 +774,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lammps-data", default=None,
                    help="read the scenes from LAMMPS-prepared data files in this folder")
     p.add_argument("--skin-scan", action="store_true", help="also scan the neighbour skin")
+    p.add_argument("--no-friction", dest="friction", action="store_false",
+                   help="skip the frictional path and LAMMPS gran/hooke/history")
     p.add_argument("--no-compile", dest="compile_time", action="store_false",
                    help="skip the cold/warm compile-time subprocesses")
     p.add_argument("--scenes", default=None,
@@ -714,7 +793,8 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--quick")
     parts.append(f"--reps {args.reps}")
     for flag, on in (("--no-threads", not args.threads), ("--no-lammps", not args.lammps),
-                     ("--skin-scan", args.skin_scan), ("--no-compile", not args.compile_time)):
+                     ("--skin-scan", args.skin_scan), ("--no-compile", not args.compile_time),
+                     ("--no-friction", not args.friction)):
         if on:
             parts.append(flag)
     for flag, val in (("--lammps-bin", args.lammps_bin), ("--lammps-data", args.lammps_data),
@@ -735,6 +815,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     res = bench_engine(args.quick, args.reps, args.threads, args.lammps,
                        lammps_bin=args.lammps_bin, lammps_data=args.lammps_data,
-                       compile_time=args.compile_time, skins=args.skin_scan, scenes=scenes)
+                       compile_time=args.compile_time, skins=args.skin_scan,
+                       friction=args.friction, scenes=scenes)
     res["command"] = _command(args)
     return emit(res, args.out, args.json, format_report)
