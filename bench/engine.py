@@ -480,6 +480,78 @@ def compile_times() -> dict:
     return out
 
 
+_CALLGRIND_PROBE = """
+import os, sys
+from bench.engine import DT, WARMUP_STEPS, load_scene
+from engine import ContactParams, RunParams, Simulation
+steps = int(sys.argv[1])
+for path, shape, mu in zip(sys.argv[2::3], sys.argv[3::3], sys.argv[4::3]):
+    sim = Simulation(load_scene(path, shape), ContactParams(mu=float(mu)), RunParams(dt=DT))
+    sim.run(WARMUP_STEPS)
+    os.getppid()  # callgrind dumps here: the set-up ends
+    sim.run(steps)
+    os.getppid()  # and here: the steps end
+"""
+CALLGRIND_STEPS = 2000
+
+
+def callgrind_counts(keys: tuple[str, ...], steps: int = CALLGRIND_STEPS, log=print) -> dict:
+    """Instructions per mobile element-step of the default path (half list), frictionless and
+    with friction (mu = FRICTION_MU), counted by ``valgrind --tool=callgrind``: independent of
+    the machine's load. One process runs every (scene, mu) in turn: a fresh Simulation, its
+    warm-up, then ``steps`` steps; callgrind dumps its counters on each call of getppid()
+    (``--dump-before=getppid``), which the probe makes around the steps, so a dump holds the
+    steps alone (with one ``Simulation.run`` call's Python: ~1e-3 of it)."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        return {"message": "callgrind skipped: valgrind not found (Debian: apt-get install "
+                "valgrind)"}
+    runs = [(key, label, mu) for key in keys
+            for label, mu in (("frictionless", 0.0), ("friction", FRICTION_MU))]
+    args = [str(steps)]
+    for key, _, mu in runs:
+        path, _ = prepare_scene(key, None, log)
+        args += [str(path), SCENES[key][0], str(mu)]
+    # valgrind executes no AVX-512, and numba's cache is keyed on the CPU it compiled for (the
+    # one valgrind reports differs): both runs compile for the host CPU without AVX-512, into a
+    # cache of their own, filled by a native run first
+    import llvmlite.binding as ll
+
+    cpu = ll.get_host_cpu_name()
+    features = ",".join(("+" if on and not name.startswith("avx512") else "-") + name
+                        for name, on in sorted(ll.get_host_cpu_features().items()))
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONHASHSEED="0", OMP_NUM_THREADS="1",
+               NUMBA_NUM_THREADS="1", NUMBA_CPU_NAME=cpu, NUMBA_CPU_FEATURES=features,
+               NUMBA_CACHE_DIR=str(_cache_dir() / f"numba-{cpu}-no-avx512"))
+    out: dict = {"steps": steps, "mu": FRICTION_MU, "valgrind": valgrind, "cpu": cpu,
+                 "build": f"numba for {cpu} without AVX-512 (NUMBA_CPU_NAME/FEATURES)",
+                 "scenes": {}}
+    log(f"callgrind: compiling for {cpu} without AVX-512 (cached after the first time) ...")
+    warm_args = [str(WARMUP_STEPS), *args[1:]]
+    proc = subprocess.run([sys.executable, "-c", _CALLGRIND_PROBE, *warm_args], env=env,
+                          capture_output=True, text=True, timeout=3600)
+    if proc.returncode != 0:
+        return {"error": proc.stderr[-800:]}
+    with tempfile.TemporaryDirectory(prefix="repose-callgrind-") as tmp:
+        cmd = [valgrind, "--tool=callgrind", "--dump-before=getppid",
+               f"--callgrind-out-file={tmp}/cg.out", sys.executable, "-c", _CALLGRIND_PROBE,
+               *args]
+        log(f"callgrind: {len(runs)} runs of {steps} steps in one process (minutes) ...")
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=7200)
+        if proc.returncode != 0:
+            return {"error": proc.stderr[-800:]}
+        # dump k (1-based) ends at the k-th getppid call: even k hold the steps of run k/2
+        for k, (key, label, _) in enumerate(runs):
+            text = Path(f"{tmp}/cg.out.{2 * k + 2}").read_text()
+            ir = int(re.search(r"^summary: (\d+)", text, re.M).group(1))
+            n_mobile = SCENES[key][2]
+            out["scenes"].setdefault(key, {})[label] = {
+                "instructions": ir, "per_element_step": ir / (steps * n_mobile)}
+    for d in out["scenes"].values():
+        d["cost_ratio"] = d["friction"]["per_element_step"] / d["frictionless"]["per_element_step"]
+    return out
+
+
 def skin_scan(states: dict, skins=(0.02, 0.04, 0.06, 0.08, 0.12, 0.16), reps: int = 3) -> dict:
     """Throughput and rebuilds per 1000 steps against the skin, default path (interleaved)."""
     res: dict[str, dict[str, dict]] = {}
@@ -539,7 +611,8 @@ def _git_commit() -> str:
 def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammps: bool = True,
                  *, lammps_bin: str | None = None, lammps_data: str | None = None,
                  compile_time: bool = True, skins: bool = False, friction: bool = True,
-                 scenes: tuple[str, ...] | None = None, log=None) -> dict:
+                 callgrind: bool = False, scenes: tuple[str, ...] | None = None,
+                 log=None) -> dict:
     """Run the engine benchmark; return every figure as a JSON-ready dict.
 
     Args:
@@ -553,6 +626,8 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
         skins: also scan the neighbour skin on the N = 700 scenes.
         friction: on the FRICTION_SCENES also time the frictional path (mu = FRICTION_MU) and
             LAMMPS gran/hooke/history (in.pile.history), interleaved with the rest.
+        callgrind: also count the instructions per element-step, frictionless and with
+            friction, on the FRICTION_SCENES (``callgrind_counts``; minutes per scene).
         scenes: scene keys to run (default: DEFAULT_SCENES, or QUICK_SCENES with quick).
         log: progress printer (default: stderr).
     """
@@ -684,6 +759,9 @@ def bench_engine(quick: bool = False, reps: int = 3, threads: bool = True, lammp
             drop = pile_to_state(pile_geometry("mono", "drop", 700, 20.0))
             scan_states["mono_700_drop"] = (drop, 20_000)
             res["skin_scan"] = skin_scan(scan_states, reps=reps)
+        if callgrind:
+            res["callgrind"] = callgrind_counts(
+                tuple(k for k in keys if k in FRICTION_SCENES), log=log)
         if compile_time and not quick:
             log("compile times (fresh subprocesses) ...")
             res["compile"] = compile_times()
@@ -737,6 +815,16 @@ def format_report(res: dict) -> str:
                 lines.append(f"  {key:20s} ours with friction / LAMMPS with history: "
                              f"{d['ours_vs_lammps_history']:.2f} (CPU "
                              f"{d['ours_vs_lammps_history_cpu']:.2f})")
+    cg = res.get("callgrind")
+    if cg and "scenes" in cg:
+        lines += ["", f"callgrind (instructions per element-step over {cg['steps']} steps; "
+                  "load-independent):"]
+        for key, d in cg["scenes"].items():
+            lines.append(f"  {key:20s} frictionless {d['frictionless']['per_element_step']:.1f}"
+                         f", friction {d['friction']['per_element_step']:.1f}, cost x "
+                         f"{d['cost_ratio']:.3f}")
+    elif cg:
+        lines += ["", cg.get("message", cg.get("error", ""))]
     pd = res.get("path_differences_mono_700_hex")
     if pd:
         lines += ["", "max |dpos| vs serial full list after "
@@ -776,6 +864,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skin-scan", action="store_true", help="also scan the neighbour skin")
     p.add_argument("--no-friction", dest="friction", action="store_false",
                    help="skip the frictional path and LAMMPS gran/hooke/history")
+    p.add_argument("--callgrind", action="store_true",
+                   help="also count instructions per element-step (valgrind), frictionless "
+                        "vs friction, on the settled 700 piles")
     p.add_argument("--no-compile", dest="compile_time", action="store_false",
                    help="skip the cold/warm compile-time subprocesses")
     p.add_argument("--scenes", default=None,
@@ -794,7 +885,7 @@ def _command(args: argparse.Namespace) -> str:
     parts.append(f"--reps {args.reps}")
     for flag, on in (("--no-threads", not args.threads), ("--no-lammps", not args.lammps),
                      ("--skin-scan", args.skin_scan), ("--no-compile", not args.compile_time),
-                     ("--no-friction", not args.friction)):
+                     ("--no-friction", not args.friction), ("--callgrind", args.callgrind)):
         if on:
             parts.append(flag)
     for flag, val in (("--lammps-bin", args.lammps_bin), ("--lammps-data", args.lammps_data),
@@ -816,6 +907,6 @@ def run(args: argparse.Namespace) -> int:
     res = bench_engine(args.quick, args.reps, args.threads, args.lammps,
                        lammps_bin=args.lammps_bin, lammps_data=args.lammps_data,
                        compile_time=args.compile_time, skins=args.skin_scan,
-                       friction=args.friction, scenes=scenes)
+                       friction=args.friction, callgrind=args.callgrind, scenes=scenes)
     res["command"] = _command(args)
     return emit(res, args.out, args.json, format_report)
