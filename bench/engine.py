@@ -379,6 +379,18 @@ def warm(state0, run_kw: dict, threads: int = 1, sim_kw: dict | None = None,
 
 
 # --------------------------------------------------------------------------- LAMMPS
+def find_lmp(binary: str | None = None) -> str | None:
+    """The lmp binary: ``binary``, else $LAMMPS_VENV/bin/lmp (the peer's PyPI build), else lmp
+    on PATH (Debian's); None when none of them is an executable file."""
+    cands = [binary] if binary else []
+    venv = os.environ.get("LAMMPS_VENV", str(Path(tempfile.gettempdir()) / "lammps-venv"))
+    cands += [str(Path(venv) / "bin" / "lmp"), shutil.which("lmp") or ""]
+    for c in cands:
+        if c and Path(c).is_file() and os.access(c, os.X_OK):
+            return c
+    return None
+
+
 def find_lammps(binary: str | None = None) -> tuple[str | None, Path | None, str]:
     """(lmp binary, in.pile path, message); binary None when LAMMPS is not available."""
     inp = None
@@ -388,12 +400,9 @@ def find_lammps(binary: str | None = None) -> tuple[str | None, Path | None, str
             break
     if inp is None:
         return None, None, "LAMMPS skipped: no in.pile (set REPOSE_LAMMPS_INPUT)"
-    cands = [binary] if binary else []
-    venv = os.environ.get("LAMMPS_VENV", str(Path(tempfile.gettempdir()) / "lammps-venv"))
-    cands += [str(Path(venv) / "bin" / "lmp"), shutil.which("lmp") or ""]
-    for c in cands:
-        if c and Path(c).is_file() and os.access(c, os.X_OK):
-            return c, inp, f"LAMMPS: {c}"
+    lmp = find_lmp(binary)
+    if lmp:
+        return lmp, inp, f"LAMMPS: {lmp}"
     return None, inp, ("LAMMPS skipped: no lmp binary found (put lmp on PATH, in "
                        "$LAMMPS_VENV/bin, or pass --lammps-bin)")
 

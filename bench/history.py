@@ -52,7 +52,6 @@ import argparse
 import itertools
 import math
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -63,6 +62,7 @@ from typing import Any
 import numpy as np
 
 from .common import emit, log_stderr, provenance
+from .engine import find_lmp, lammps_version
 
 REPO = Path(__file__).resolve().parent.parent
 INPUTS = REPO / "benchmarks" / "history"
@@ -249,18 +249,6 @@ def run_engine(scene: CrossScene, dt: float, start: str = "matched") -> dict[str
 
 
 # --------------------------------------------------------------------------- LAMMPS
-def find_lmp(binary: str | None = None) -> tuple[str | None, str]:
-    """(lmp binary or None, message): ``binary``, else lmp on PATH, else $LAMMPS_VENV/bin/lmp."""
-    cands = [binary] if binary else []
-    venv = os.environ.get("LAMMPS_VENV", str(Path(tempfile.gettempdir()) / "lammps-venv"))
-    cands += [shutil.which("lmp") or "", str(Path(venv) / "bin" / "lmp")]
-    for c in cands:
-        if c and Path(c).is_file() and os.access(c, os.X_OK):
-            return c, f"LAMMPS: {c}"
-    return None, ("LAMMPS not found: put lmp on PATH (Debian: apt-get install lammps), in "
-                  "$LAMMPS_VENV/bin, or pass --lammps-bin")
-
-
 def _f(x: float) -> str:
     """A float as LAMMPS reads it back exactly (shortest round-trip repr)."""
     return repr(float(x))
@@ -409,11 +397,10 @@ def cross_check(scene: CrossScene, dts: tuple[float, ...], lmp: str,
 def bench_history(dt: float = 0.01, levels: int = 3, scenes: tuple[str, ...] = tuple(SCENES),
                   lammps_bin: str | None = None, log=log_stderr) -> dict[str, Any]:
     """The cross-check of every scene at dt, dt/2, ... (``levels`` step sizes), both starts."""
-    from .engine import lammps_version
-
-    lmp, msg = find_lmp(lammps_bin)
+    lmp = find_lmp(lammps_bin)
     if lmp is None:
-        raise FileNotFoundError(msg)
+        raise FileNotFoundError("LAMMPS not found: put lmp on PATH (Debian: apt-get install "
+                                "lammps), in $LAMMPS_VENV/bin, or pass --lammps-bin")
     dts = tuple(dt / 2**k for k in range(levels))
     res: dict[str, Any] = {"provenance": provenance(), "lammps": {
         "binary": lmp, "version": lammps_version(lmp)}, "dts": list(dts), "scenes": {}}
@@ -455,7 +442,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="step sizes dt, dt/2, ... (default 3; at least 2)")
     p.add_argument("--scenes", default=",".join(SCENES),
                    help=f"comma-separated; allowed: {', '.join(SCENES)}")
-    p.add_argument("--lammps-bin", default=None, help="lmp binary (default: PATH, peer venv)")
+    p.add_argument("--lammps-bin", default=None, help="lmp binary (default: peer venv, PATH)")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
 
 

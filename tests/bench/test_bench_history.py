@@ -52,12 +52,12 @@ def test_the_mapping_is_term_for_term():
 def test_the_mapping_refuses_what_lammps_cannot_match():
     from dataclasses import replace
 
-    with pytest.raises(ValueError, match="gamma_s = 1.2; allowed: 0"):
+    with pytest.raises(ValueError, match=r"gamma_s = 1\.2; allowed: 0"):
         lammps_mapping(replace(SCENES["pair"], contact={"mu": 0.3}))
     two_dimers = replace(SCENES["dimer"], coms=((3.0, 1.3), (5.0, 1.3)), angles=(0.0, 0.0),
                          com_vel=((0.0, 0.0),) * 2, omega=(0.0, 0.0),
                          contact={"gamma_s": 0.0, "mu": 0.3})  # element damping mass
-    with pytest.raises(ValueError, match="ratios .* differ"):
+    with pytest.raises(ValueError, match=r"ratios .* differ"):
         lammps_mapping(two_dimers)
 
 
