@@ -524,11 +524,14 @@ def callgrind_counts(keys: tuple[str, ...], steps: int = CALLGRIND_STEPS, log=pr
     # valgrind executes no AVX-512, and numba's cache is keyed on the CPU it compiled for (the
     # one valgrind reports differs): both runs compile for the host CPU without AVX-512, into a
     # cache of their own, filled by a native run first
-    import llvmlite.binding as ll
+    from numba.core import codegen
 
-    cpu = ll.get_host_cpu_name()
-    features = ",".join(("+" if on and not name.startswith("avx512") else "-") + name
-                        for name, on in sorted(ll.get_host_cpu_features().items()))
+    cpu = codegen.ll.get_host_cpu_name()
+    def wide(name: str) -> bool:  # AVX-512 and AVX10 (which implies it)
+        return "avx512" in name or name.startswith("avx10")
+
+    features = ",".join(("+" if on and not wide(name) else "-") + name
+                        for name, on in sorted(codegen.ll.get_host_cpu_features().items()))
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONHASHSEED="0", OMP_NUM_THREADS="1",
                NUMBA_NUM_THREADS="1", NUMBA_CPU_NAME=cpu, NUMBA_CPU_FEATURES=features,
                NUMBA_CACHE_DIR=str(_cache_dir() / f"numba-{cpu}-no-avx512"))
@@ -552,7 +555,10 @@ def callgrind_counts(keys: tuple[str, ...], steps: int = CALLGRIND_STEPS, log=pr
         # dump k (1-based) ends at the k-th getppid call: even k hold the steps of run k/2
         for k, (key, label, _) in enumerate(runs):
             text = Path(f"{tmp}/cg.out.{2 * k + 2}").read_text()
-            ir = int(re.search(r"^summary: (\d+)", text, re.M).group(1))
+            found = re.search(r"^summary: (\d+)", text, re.M)
+            if found is None:
+                return {"error": f"callgrind dump {2 * k + 2} has no summary line"}
+            ir = int(found.group(1))
             n_mobile = SCENES[key][2]
             out["scenes"].setdefault(key, {})[label] = {
                 "instructions": ir, "per_element_step": ir / (steps * n_mobile)}
