@@ -491,12 +491,12 @@ def compile_times() -> dict:
 
 _CALLGRIND_PROBE = """
 import os, sys
-from bench.engine import DT, WARMUP_STEPS, load_scene
+from bench.engine import DT, load_scene
 from engine import ContactParams, RunParams, Simulation
 steps = int(sys.argv[1])
 for path, shape, mu in zip(sys.argv[2::3], sys.argv[3::3], sys.argv[4::3]):
     sim = Simulation(load_scene(path, shape), ContactParams(mu=float(mu)), RunParams(dt=DT))
-    sim.run(WARMUP_STEPS)
+    sim.run(steps)  # the same steps first: every kernel they call is loaded (the energy check's)
     os.getppid()  # callgrind dumps here: the set-up ends
     sim.run(steps)
     os.getppid()  # and here: the steps end
@@ -507,10 +507,12 @@ CALLGRIND_STEPS = 2000
 def callgrind_counts(keys: tuple[str, ...], steps: int = CALLGRIND_STEPS, log=print) -> dict:
     """Instructions per mobile element-step of the default path (half list), frictionless and
     with friction (mu = FRICTION_MU), counted by ``valgrind --tool=callgrind``: independent of
-    the machine's load. One process runs every (scene, mu) in turn: a fresh Simulation, its
-    warm-up, then ``steps`` steps; callgrind dumps its counters on each call of getppid()
-    (``--dump-before=getppid``), which the probe makes around the steps, so a dump holds the
-    steps alone (with one ``Simulation.run`` call's Python: ~1e-3 of it)."""
+    the machine's load. One process runs every (scene, mu) in turn: a fresh Simulation,
+    ``steps`` steps to warm up (the first run in a process loads kernels the later ones have,
+    e.g. the energy check's), then ``steps`` steps counted; callgrind dumps its counters on
+    each call of getppid() (``--dump-before=getppid``), which the probe makes around the
+    counted steps, so a dump holds the steps alone (and one ``Simulation.run`` call's Python,
+    ~1e-3 of them)."""
     valgrind = shutil.which("valgrind")
     if valgrind is None:
         return {"message": "callgrind skipped: valgrind not found (Debian: apt-get install "
@@ -539,7 +541,7 @@ def callgrind_counts(keys: tuple[str, ...], steps: int = CALLGRIND_STEPS, log=pr
                  "build": f"numba for {cpu} without AVX-512 (NUMBA_CPU_NAME/FEATURES)",
                  "scenes": {}}
     log(f"callgrind: compiling for {cpu} without AVX-512 (cached after the first time) ...")
-    warm_args = [str(WARMUP_STEPS), *args[1:]]
+    warm_args = [str(WARMUP_STEPS), *args[1:]]  # natively: fills the cache
     proc = subprocess.run([sys.executable, "-c", _CALLGRIND_PROBE, *warm_args], env=env,
                           capture_output=True, text=True, timeout=3600)
     if proc.returncode != 0:
