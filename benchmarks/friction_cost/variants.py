@@ -42,6 +42,12 @@ def _friction_body(src: str, edit) -> str:
     return src[:a] + edit(src[a:b]) + src[b:]
 
 
+def _contact_math(src: str) -> str:
+    """The body of ``_contact_cs`` after its overlap, as kernels.py has it."""
+    a = src.index("    nx = dx * inv", src.index("def _contact_cs("))
+    return src[a:src.index("ov, xi, ft\n", a) + len("ov, xi, ft")]
+
+
 def _replace(old: str, new: str):
     def edit(s: str) -> str:
         if old not in s:
@@ -70,17 +76,8 @@ VARIANTS = {
         "                    dx, dy, r2, dvx, dvy, wsum, sdx, sdy, ssum, h, moving,",
         "                ax, ay, ov, xi, ft = _contact_cs(\n"
         "                    dx, dy, r2, dvx, dvy, wsum, 0.0, 0.0, 0.0, h, True,")),
-    "fused_math": lambda s: _replace(CONTACT_MATH, FUSED_MATH)(s),
+    "fused_math": lambda s: _replace(_contact_math(s), FUSED_MATH)(s),
 }
-CONTACT_MATH = '''\
-    nx = dx * inv
-    ny = dy * inv
-    vn = dvx * nx + dvy * ny
-    s = -kgm * ov - cn * vn
-    vt = -dvx * ny + dvy * nx + radius * wsum
-    slip = h * vt if moving else h * (-sdx * ny + sdy * nx + radius * ssum)
-    xi, ft = _cs_spring(xi0 + slip, vt, ktm, ct, mu * abs(kgm * ov + gm * vn))
-    return s * nx + gsm * dvx - ft * ny, s * ny + gsm * dvy + ft * nx, ov, xi, ft'''
 FUSED_MATH = '''\
     vn = (dvx * dx + dvy * dy) * inv
     vt = (dvy * dx - dvx * dy) * inv + radius * wsum
