@@ -35,3 +35,19 @@ def test_without_lammps_prints_our_figures_and_says_why_lammps_is_missing(
 def test_unknown_scene_is_refused_with_the_allowed_keys(capsys):
     assert main(["bench", "engine", "--scenes", "mono_42"]) == 2
     assert "allowed: mono_700_settled" in capsys.readouterr().err
+
+
+def test_friction_scenes_time_both_codes_with_and_without_history(capsys, monkeypatch):
+    """The frictional path (mu = 0.3) beside the frictionless one on the same pile, and LAMMPS
+    gran/hooke/history (benchmarks/lammps/in.pile.history) beside gran/hooke where installed."""
+    import bench.engine as be
+
+    monkeypatch.setattr(be, "FRICTION_SCENES", ("mono_700_hex",))
+    res = _run(capsys, ARGS)
+    fr = res["friction"]["mono_700_hex"]
+    assert fr["mu"] == 0.3
+    assert 0.5 < fr["ours"]["cost_ratio"] < 5.0  # friction costs something, not an order more
+    assert "half_friction" in res["modes"]["mono_700_hex"]
+    if "lammps_element_steps_per_s" in res:
+        assert fr["lammps"]["friction_element_steps_per_s"] > 0
+        assert fr["ours_vs_lammps_history"] > 0
