@@ -1,10 +1,10 @@
 """`repose bench history`: static friction against LAMMPS pair gran/hooke/history (issue 19).
 
-Two small scenes run in this engine and in LAMMPS (``gran/hooke/history``, inputs in
+Small scenes run in this engine and in LAMMPS (``gran/hooke/history``, inputs in
 ``benchmarks/history/``) from the same initial state with an exact parameter mapping
 (``lammps_mapping``), at dt, dt/2 and dt/4; the trajectories are compared step by step. What
-differs is the integrators' start and LAMMPS's history update, both first order in dt (below),
-so the differences must shrink about 2x per halving:
+differs is the integrators' start and LAMMPS's history update, first order in dt, and its rigid
+rotation, second order (below), so the differences must shrink at least 2x per halving:
 
 - ``pair``: two rolling disks (``rolling = True``, disc inertia m r_g^2 / 2; LAMMPS ``fix
   nve/sphere disc``) in an oblique collision, no gravity, no drag, reduced damping mass (the
@@ -13,7 +13,11 @@ so the differences must shrink about 2x per halving:
 - ``dimer``: a rigid dimer thrown, tilted and spinning, onto a row of immobile floor disks under
   the model's gravity and plate drag (LAMMPS ``fix rigid/small`` with the body's mass, centre and
   inertia 0.48 given explicitly, elements of the real radius 0.4, floor under ``fix freeze``);
-  it bounces, slides and comes to rest on sticking contacts.
+  it bounces, slides and comes to rest on sticking contacts. ``dimers``: two of them, one
+  thrown onto the other, with the reduced damping mass: dimer-dimer contacts (LAMMPS meff = the
+  pair's reduced body mass M/2, ours m/2 per element pair) and dimer-floor ones (meff = M with
+  the floor frozen, ours m) then have the same ratio m_d / meff = 1/2, so one gamma_n fits both.
+- ``spin``: the dimer in free flight (no contact), a control of the integrators alone.
 
 Why exact: this engine's spring is LAMMPS's, term for term (engine/kernels.py section 8): slip
 xi += dt v_t with v_t = (v_i - v_j).t + r_g (w_i + w_j) (LAMMPS's radi omega_i + radj omega_j),
@@ -108,6 +112,13 @@ SCENES: dict[str, CrossScene] = {
         "drag 0.3)",
         2, ((3.6, 1.3),), (math.radians(30.0),), ((0.5, 0.0),), (1.0,), _floor(11), 20.0,
         {"gamma_s": 0.0, "gamma_t": 1.2, "mu": 0.3, "gravity": 0.1}, "in.dimer"),
+    "dimers": CrossScene(
+        "dimers", "two rigid dimers: one thrown, tilted and spinning, onto the other lying on the "
+        "floor disks (dimer-dimer contacts too; reduced damping mass, gravity 0.1, drag 0.3)",
+        2, ((2.5, 0.75), (4.6, 1.3)), (0.0, math.radians(30.0)), ((0.0, 0.0), (-0.5, -0.1)),
+        (0.0, 1.0), _floor(11), 20.0,
+        {"gamma_s": 0.0, "gamma_t": 1.2, "mu": 0.3, "gravity": 0.1, "damping_mass": "reduced"},
+        "in.dimer"),
     "spin": CrossScene(
         "spin", "control: the same dimer in free flight, spinning (gravity 0.1, drag 0.3; no "
         "contact): the integrators alone",
