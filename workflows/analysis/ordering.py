@@ -8,6 +8,12 @@ sizes and the p-value of "a > b". The stated rule: a is above b *with confidence
 p < ``alpha`` (0.01 by default, Bonferroni-corrected for the pairs compared in one cell);
 ``largest`` names the level that is above every other one with confidence, or None.
 Failed cases (NaN) are left out of the samples.
+
+Piles that held to the tilt's ``max_angle`` (``theta_s`` with ``found = 0`` in an ok case: no
+avalanche below it) are not left out: their Θs is larger than every Θs found, since a found one
+is at most ``max_angle``; in the rank test they count as +inf, tied among themselves (right
+censoring at one angle, which a rank test takes exactly). Means and spreads are of the found
+values; ``held_a``/``held_b`` count the others.
 """
 
 from __future__ import annotations
@@ -37,11 +43,23 @@ class Comparison:
     std_b: float
     p_greater: float
     confident: bool
+    held_a: int = 0
+    held_b: int = 0
 
 
 def _sample(da: Any) -> np.ndarray:
+    """The seeds' values with data: found ones and +inf for the piles that held (NaN out)."""
     v = np.asarray(da.values, dtype=np.float64).ravel()
-    return v[np.isfinite(v)]
+    return v[~np.isnan(v)]
+
+
+def _with_held(ds: Any, da: Any, var: str) -> Any:
+    """``da`` with +inf where an ok tilt found no avalanche below max_angle (module docstring);
+    unchanged for other variables or archives without ``found``."""
+    if var != "theta_s" or "found" not in ds or "status" not in ds:
+        return da
+    held = (ds["found"] == 0) & (ds["status"] == "ok")
+    return da.where(~held.broadcast_like(da).transpose(*da.dims), np.inf)
 
 
 def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str = "seed",
@@ -61,15 +79,15 @@ def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str 
     """
     from scipy.stats import mannwhitneyu
 
-    da = variable(ds, var, (axis, seed_dim), "ordering")
+    da = _with_held(ds, variable(ds, var, (axis, seed_dim), "ordering"), var)
     others = [d for d in da.dims if d not in (axis, seed_dim)]
     levels = list(da[axis].values.tolist())
-    counts = np.isfinite(np.asarray(da.values, dtype=np.float64))
+    counts = ~np.isnan(np.asarray(da.values, dtype=np.float64))
     per_level = np.moveaxis(counts, da.dims.index(axis), 0)
     with_data = [lv for lv, c in zip(levels, per_level, strict=True) if int(c.sum()) >= 2]
     if len(with_data) < 2:
         raise QueryError(
-            f"{axis} has {len(with_data)} level(s) with at least two finite "
+            f"{axis} has {len(with_data)} level(s) with at least two "
             f"{var} values ({', '.join(map(str, with_data)) or 'none'}); a verdict needs two")
     n_pairs = len(levels) * (len(levels) - 1)
     level_alpha = alpha / max(1, n_pairs)
@@ -90,23 +108,40 @@ def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str 
             conf = bool(p < level_alpha)
             if conf:
                 above[a].add(b)
+            fa, fb = xa[np.isfinite(xa)], xb[np.isfinite(xb)]
             out.append(Comparison(
                 cell=cell, a=a, b=b, n_a=int(xa.size), n_b=int(xb.size),
-                mean_a=float(xa.mean()) if xa.size else math.nan,
-                mean_b=float(xb.mean()) if xb.size else math.nan,
-                std_a=float(xa.std(ddof=1)) if xa.size > 1 else math.nan,
-                std_b=float(xb.std(ddof=1)) if xb.size > 1 else math.nan,
-                p_greater=p, confident=conf,
+                mean_a=float(fa.mean()) if fa.size else math.nan,
+                mean_b=float(fb.mean()) if fb.size else math.nan,
+                std_a=float(fa.std(ddof=1)) if fa.size > 1 else math.nan,
+                std_b=float(fb.std(ddof=1)) if fb.size > 1 else math.nan,
+                p_greater=p, confident=conf, held_a=int(xa.size - fa.size),
+                held_b=int(xb.size - fb.size),
             ))
         top = [lv for lv in levels if len(above[lv]) == len(levels) - 1]
         largest[", ".join(f"{k}={v}" for k, v in cell.items()) or "all"] = top[0] if top else None
     return out, largest
 
 
+def _rank(c: Comparison, b: bool = False) -> tuple[float, float]:
+    """Which side is larger, for printing a pair once: the share that held, then the mean."""
+    held, n, mean = (c.held_b, c.n_b, c.mean_b) if b else (c.held_a, c.n_a, c.mean_a)
+    return held / max(n, 1), mean if math.isfinite(mean) else math.inf
+
+
+def _mean(mean: float, std: float, held: int) -> str:
+    """'mean±std' of the found values, and how many held (> max_angle), 16+ wide."""
+    text = f"{mean:>8.2f}±{std:<7.2f}" if math.isfinite(mean) else f"{'-':>8} {'':<7}"
+    return text + (f" +{held} held" if held else "")
+
+
 def format_ordering(comparisons: list[Comparison], largest: dict[str, Any], var: str,
                     axis: str) -> str:
     """A plain-text table of the comparisons and the verdict per cell."""
     lines = [f"{var}: is {axis}=a above {axis}=b? one-sided Mann-Whitney U over seeds"]
+    if any(c.held_a or c.held_b for c in comparisons):
+        lines.append("(+k held: piles with no avalanche below the tilt's max_angle, ranked "
+                     "above every found value)")
     lines.append(f"{'cell':<28} {'a':>6} {'b':>6} {'mean_a±std':>16} {'mean_b±std':>16} "
                  f"{'n':>5} {'p(a>b)':>9}  confident")
     for c in comparisons:
@@ -116,11 +151,11 @@ def format_ordering(comparisons: list[Comparison], largest: dict[str, Any], var:
                 lines.append(f"{cell:<28} {c.a!s:>6} {c.b!s:>6}  not compared: {c.n_a} and "
                              f"{c.n_b} seeds with data (2 each needed)")
             continue
-        if c.mean_a <= c.mean_b and not c.confident:
-            continue  # print each pair once, in the direction of the larger mean
+        if _rank(c) <= _rank(c, b=True) and not c.confident:
+            continue  # print each pair once, in the direction of the larger values
         lines.append(
-            f"{cell:<28} {c.a!s:>6} {c.b!s:>6} {c.mean_a:>8.2f}±{c.std_a:<7.2f} "
-            f"{c.mean_b:>8.2f}±{c.std_b:<7.2f} {c.n_a:>2}/{c.n_b:<2} {c.p_greater:>9.2g}  "
+            f"{cell:<28} {c.a!s:>6} {c.b!s:>6} {_mean(c.mean_a, c.std_a, c.held_a)} "
+            f"{_mean(c.mean_b, c.std_b, c.held_b)} {c.n_a:>2}/{c.n_b:<2} {c.p_greater:>9.2g}  "
             f"{'yes' if c.confident else 'no'}"
         )
     short = {", ".join(f"{k}={v}" for k, v in c.cell.items()) or "all"

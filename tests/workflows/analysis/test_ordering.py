@@ -42,3 +42,25 @@ def test_failed_cases_are_left_out_and_other_axes_are_cells():
 def test_unknown_names_are_refused():
     with pytest.raises(ValueError, match="allowed"):
         ordering(_ds({1: 1.0, 2: 2.0}, 1.0), var="p_x")
+
+
+def test_piles_that_held_to_max_angle_rank_above_every_found_value():
+    """Monomers that never failed (found = 0, theta_s NaN) are above dimers that failed near
+    max_angle: counted, not left out (right censoring; module docstring)."""
+    ds = _ds({1: 0.0, 2: 55.0, 3: 16.0}, spread=3.0)
+    ds["theta_s"][0, :] = np.nan
+    found = np.ones((3, 10), dtype=np.int64)
+    found[0, :] = 0
+    status = np.full((3, 10), "ok", dtype=object)
+    ds["found"] = (("aspect", "seed"), found)
+    ds["status"] = (("aspect", "seed"), status)
+    comps, largest = ordering(ds)
+    pair = next(c for c in comps if c.a == 1 and c.b == 2)
+    assert pair.confident and pair.held_a == 10 and pair.n_a == 10
+    assert largest == {"all": 1}
+    assert "+10 held" in format_ordering(comps, largest, "theta_s", "aspect")
+    # a failed case (status not ok) stays left out, and without 'found' nothing is censored
+    ds["status"][0, :3] = "failed"
+    assert next(c for c in ordering(ds)[0] if c.a == 1 and c.b == 2).n_a == 7
+    with pytest.raises(Exception, match="level"):
+        ordering(ds.drop_vars(["found", "status"]).isel(aspect=[0, 1]))
