@@ -196,7 +196,9 @@ def against_axis(
     A categorical ``x`` (strings) is drawn at equally spaced positions. ``reference`` (x value ->
     value, e.g. the paper's Table I) is drawn as black stars; when its keys are ``hue`` values
     instead (the paper's value per aspect, against a friction axis), each as a star-marked
-    dashed line across the plot in its line's colour. Returns the Axes.
+    dashed line across the plot in its line's colour. Piles that held to the tilt's largest
+    angle (Θs with ``found = 0``: no avalanche below it) have no Θs to average; where a point
+    has some, an open triangle at that angle says how many ("7/10 held"). Returns the Axes.
     """
     plt = _pyplot()
     # a member of a zipped axis (e.g. n_elements of a 'size' axis): drawn along that axis, in
@@ -215,10 +217,23 @@ def against_axis(
         (h, mean.isel({hue: i}), std.isel({hue: i})) for i, h in
         enumerate(np.asarray(mean[hue].values).tolist())]
     f = display_factor(var)
-    for h, m, s in groups:
+    held = _held(ds, var, keep, seed_dim)
+    for gi, (h, m, s) in enumerate(groups):
         line = ax.errorbar(pos, f * np.asarray(m.values, float),
                            yerr=f * np.asarray(s.values, float), marker="o", capsize=3,
                            label=None if h is None else f"{hue} = {h}")
+        if held is not None:
+            count, total, angle = (a if h is None else a.sel({hue: h}) for a in held)
+            for p_, c_, t_, y_ in zip(pos, np.asarray(count.values).tolist(),
+                                      np.asarray(total.values).tolist(),
+                                      np.asarray(angle.values, float).tolist(), strict=True):
+                if c_:
+                    ax.plot([p_], [f * y_], "^", mfc="none", color=line[0].get_color(),
+                            markersize=9)
+                    # stacked by line, so the lines' counts at one point stay readable
+                    ax.annotate(f"{c_}/{t_} held", (p_, f * y_), textcoords="offset points",
+                                xytext=(4, -12 - 8 * gi), fontsize=7,
+                                color=line[0].get_color())
         if reference and h is not None and h in reference and not any(
                 v in reference for v in xv.tolist()):
             ax.plot([pos.min(), pos.max()], [f * reference[h]] * 2, "--", marker="*",
@@ -245,6 +260,21 @@ def against_axis(
     if hue is not None or reference:
         ax.legend(fontsize=8)
     return ax
+
+
+def _held(ds: Any, var: str, keep: Sequence[str], seed_dim: str) -> tuple[Any, Any, Any] | None:
+    """(piles that held, piles, the angle they held to) per drawn point, for Θs of a tilt
+    archive (``found``, ``status``, ``theta_stable``); None for other variables."""
+    if var != "theta_s" or not {"found", "status", "theta_stable"} <= set(ds.data_vars):
+        return None
+    ok = ds["status"] == "ok"
+    held = (ds["found"] == 0) & ok
+    if not bool(held.any()):
+        return None
+    over = [seed_dim] if seed_dim in held.dims else []
+    angle = ds["theta_stable"].where(held).max(over) if over else ds["theta_stable"]
+    return (held.sum(over).transpose(*keep), ok.sum(over).transpose(*keep),
+            angle.transpose(*keep))
 
 
 def save(ax: Any, path: str | Path) -> Path:
