@@ -98,6 +98,12 @@ if [ -f runs/mixed.nc ]; then  # at 705 elements (issue 12)
     repose ordering runs/mixed.nc --var theta_fraction --axis shape; } > $R/mixed_ordering.txt
   repose reference runs/mixed.nc --axis shape --key aspect > $R/mixed_reference.txt
 fi
+if [ -f runs/friction_tilt.nc ]; then  # the frictional aqs against steps (benchmarks/friction_tilt.md)
+  cp runs/friction_tilt.nc $R/friction_tilt.nc
+  { repose convergence runs/friction_tilt.nc --axis mode --chain 1,0 --tol 0.5
+    repose query runs/friction_tilt.nc --mean-over seed theta_s theta_small force_evaluations tilt_wall_time
+  } > $R/friction_tilt.txt
+fi
 for f in friction_contacts friction_plates; do  # static friction (issue 19)
   if [ -f runs/$f.nc ]; then
     x=$([ $f = friction_contacts ] && echo mu || echo mu_p)
