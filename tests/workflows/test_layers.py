@@ -25,6 +25,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("analysis", ("workflows.analysis",)),
     ("output", ("workflows.plots", "workflows.report", "workflows.export")),
     ("bench", ("bench",)),
+    # the Python API (issue 25): what the command does, over every stage; the CLI calls it
+    ("api", ("workflows.api",)),
     ("cli", ("workflows.cli",)),
 )
 # A package whose __init__ imports nothing of the project (``workflows`` and the stage
@@ -32,6 +34,9 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 # archive/__init__, which depends on nothing. One that imports (``engine``, ``workflows.cli``)
 # is in the layer its name gives.
 BELOW = -1
+# A package whose __init__ only forwards the public names of one of its own modules, imported
+# on first use (PEP 562), is below every layer too: importing it runs nothing of that module.
+FORWARDS = {"workflows": "workflows.api"}
 
 # (importer, imported): why the upward import is right. An exception grants that one module,
 # not what it imports: the imported module's own imports, transitively, stay at or below the
@@ -52,7 +57,8 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
 
 def layer_of(module: str, graph: dict[str, dict[str, int]], packages: set[str]) -> int:
     """Index in ``LAYERS`` of the layer holding ``module`` (``BELOW`` for an empty package)."""
-    if module in packages and not graph[module]:
+    if module in packages and (not graph[module]
+                               or set(graph[module]) == {FORWARDS.get(module)}):
         return BELOW
     best, index = "", None
     for i, (_, prefixes) in enumerate(LAYERS):
@@ -68,7 +74,10 @@ def _reach(graph: dict[str, dict[str, int]], start: str) -> set[str]:
     seen: set[str] = set()
     todo = [start]
     while todo:
-        for d in graph[todo.pop()]:
+        m = todo.pop()
+        for d in graph[m]:
+            if d == FORWARDS.get(m):  # imported on first use of a name, not by importing m
+                continue
             if d not in seen:
                 seen.add(d)
                 todo.append(d)

@@ -85,6 +85,10 @@ class RobustnessReport:
         d = asdict(self)
         return _clean(d)
 
+    def __str__(self) -> str:
+        """The table ``repose robustness`` prints (``format_report``)."""
+        return format_report([self])
+
 
 def _clean(v: Any) -> Any:
     if isinstance(v, dict):

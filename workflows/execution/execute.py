@@ -376,6 +376,8 @@ def run_study(
     force: bool = False,
     worker_retries: int = WORKER_RETRIES,
     batch: BatchCluster | None = None,
+    client: Any = None,
+    notebook: bool = False,
 ) -> RunSummary:
     """Run what is missing of a study and write its archive.
 
@@ -395,6 +397,9 @@ def run_study(
         worker_retries: times a case is given to a LocalCluster worker again after the worker
             running it died (module docstring).
         batch: workers from a batch scheduler instead of a LocalCluster (``clusters``).
+        client: a ``distributed.Client`` already connected to a cluster (``workflows.run``
+            from Python): the cases run there, and the client is left open.
+        notebook: progress as a notebook shows it (``progress.Progress``).
 
     Returns:
         RunSummary.
@@ -417,6 +422,9 @@ def run_study(
     if batch is not None and (scheduler or workers is not None):
         raise RunError(f"--cluster {batch.kind} brings its own workers: allowed without "
                        "--scheduler and --workers")
+    if client is not None and (scheduler or workers is not None or batch is not None):
+        raise RunError("a client brings its own workers: allowed without a scheduler, a "
+                       "worker count and a batch cluster")
     root = Path(store_root) if store_root else default_store(archive_path)
     label = store_label(root, bool(store_root))
     target = check_paths(study, Path(archive_path), root, bool(store_root), force)
@@ -434,7 +442,7 @@ def run_study(
     if todo:
         check_store_writable(store, label)
     summary = RunSummary(n_cases=len({c.case_id for c in study.cases}), n_reused=n_reused)
-    progress = Progress(len(todo), stream)
+    progress = Progress(len(todo), stream, notebook=notebook)
     for bad in corrupt:
         progress.message(f"damaged record ({bad.why}): {bad.path}; "
                          + ("left out of the archive" if archive_only else "computed again"))
@@ -446,7 +454,10 @@ def run_study(
     run_id = uuid.uuid4().hex[:12]
     # reach the scheduler before the try below: an unreachable one writes no archive of
     # nothing but missing cases
-    client = connect(scheduler) if todo and scheduler else None
+    given = client
+    if given is not None:
+        scheduler = str(given.scheduler.address)
+    client = given if given is not None else connect(scheduler) if todo and scheduler else None
     jobs = None
     if todo and batch is not None:  # the jobs' settings and store, before any is submitted
         from . import clusters
@@ -491,7 +502,8 @@ def run_study(
                 _run_here(study, todo, store, finish, save_stage, summary, redo, run_id)
             else:
                 _run_dask(study, todo, store, finish, save_stage, summary, workers, scheduler,
-                          progress, client, redo, worker_retries, run_id, jobs)
+                          progress, client, redo, worker_retries, run_id, jobs,
+                          close_client=given is None)
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (the CLI raises it): archive what is done
         stopped = e
     except (WriteFailed, ClusterLost) as e:  # every further write or task would fail too
@@ -580,7 +592,8 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
               save_stage: Callable, summary: RunSummary, workers: int | None,
               scheduler: str | None, progress: Progress, client: Any = None,
               redo: str = "none", worker_retries: int = WORKER_RETRIES,
-              run_id: str = "", jobs: JobPlan | None = None) -> None:
+              run_id: str = "", jobs: JobPlan | None = None, close_client: bool = True
+              ) -> None:
     from distributed import as_completed
     from distributed.utils import silence_logging_cmgr
 
@@ -647,7 +660,8 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
                 rec, reused = result
                 finish(rec, what, reused)
     finally:
-        client.close(timeout=CLOSE_TIMEOUT)
+        if close_client:  # not a client the caller gave (and keeps using)
+            client.close(timeout=CLOSE_TIMEOUT)
         if cluster is not None:
             cluster.close()
         quiet.__exit__(None, None, None)

@@ -5,7 +5,10 @@ prints messages (``message(text)``) on ``stream`` (None: silent). On a terminal 
 redrawn in place and messages are printed above it (``tqdm.write``); in a log (not a terminal)
 tqdm's bar would be carriage-return noise, so a plain line with the same figures (tqdm's
 ``format_meter``: rate, elapsed and time left) is printed at most every ``every`` seconds and
-at the end. A case that is not ok is printed at once, with its reason, either way.
+at the end. A case that is not ok is printed at once, with its reason, either way. With
+``notebook=True`` (``workflows.run`` from Python) the bar is tqdm.auto's, drawn whatever the
+stream: a widget in Jupyter (ipywidgets), else tqdm's text bar; a kernel's stderr is no
+terminal, yet a notebook redraws a bar in place.
 """
 
 from __future__ import annotations
@@ -22,10 +25,27 @@ BAR = "{l_bar}{bar}| {n_fmt}/{total_fmt} cases [{elapsed}<{remaining}, {rate_fmt
 LINE = "[{n_fmt}/{total_fmt}] cases done [{elapsed}<{remaining}, {rate_fmt}]{postfix}"
 
 
+def _bar_class(notebook: bool) -> Any:
+    """tqdm's bar, or tqdm.auto's for a notebook (its fallback to the text bar, where
+    ipywidgets is missing, warned about once: said here by the docstring instead)."""
+    if not notebook:
+        return tqdm
+    import warnings
+
+    from tqdm import TqdmWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TqdmWarning)
+        from tqdm.auto import tqdm as auto
+
+    return auto
+
+
 class Progress:
     """Cases done/total, failures, rate and time left on a stream (module docstring)."""
 
-    def __init__(self, total: int, stream: IO[str] | None, every: float = 2.0) -> None:
+    def __init__(self, total: int, stream: IO[str] | None, every: float = 2.0,
+                 notebook: bool = False) -> None:
         self.total = total
         self.stream = stream
         self.every = every
@@ -35,9 +55,10 @@ class Progress:
         self._last = -math.inf
         self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
         self.bar: Any = None
-        if self.tty and total > 0:
-            self.bar = tqdm(total=total, file=stream, bar_format=BAR, unit="case",
-                            dynamic_ncols=True, mininterval=0.5, leave=True)
+        if (self.tty or notebook) and stream is not None and total > 0:
+            self.bar = _bar_class(notebook)(total=total, file=stream, bar_format=BAR,
+                                            unit="case", dynamic_ncols=True, mininterval=0.5,
+                                            leave=True)
             self.bar.set_postfix_str(self._postfix(), refresh=False)
 
     def _postfix(self) -> str:
