@@ -32,9 +32,9 @@ if TYPE_CHECKING:  # annotations only: the loader imports the engine (see above)
 def _study(args: argparse.Namespace) -> Study:
     """The command's study (``args.study``, ``--set``, ``--max-cases``); its notes (a file value
     a grid axis replaces) on stderr."""
-    from ..study.loader import DEFAULT_MAX_CASES, load_study
+    from ..api import load_study
 
-    study = load_study(args.study, args.overrides, max_cases=args.max_cases or DEFAULT_MAX_CASES)
+    study = load_study(args.study, args.overrides, max_cases=args.max_cases)
     for note in study.notes:
         print(f"repose {args.command}: note: {note}", file=sys.stderr)
     return study
@@ -129,27 +129,8 @@ def _add_set(p: argparse.ArgumentParser) -> None:
                         "grid.seed=[0,1]); validated like the file")
 
 
-def _default_archive(study: Study) -> Path:
-    return Path("runs") / f"{study.name}.nc"
-
-
-def _human_time(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    if seconds < 10:  # "0 s" read as no time at all
-        return f"{seconds:.2g} s"
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 7200:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
-
-
 def cmd_validate(args: argparse.Namespace) -> int:
-    from ..execution.execute import default_store, default_workers
-    from ..execution.packings import packing_path
-    from ..execution.store import Store
-    from ..study.estimate import DEFAULT_RATE, StoreState, estimate, from_store
+    from ..api import default_archive, estimate
     from ..study.schema import describe_schema
 
     if args.schema:
@@ -171,62 +152,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print("repose validate: a study file is needed (or --schema PROTOCOL)", file=sys.stderr)
         return 2
     study = _study(args)
-    axes = " × ".join(f"{a.dim} ({a.size})" for a in study.grid.axes) or "(none: one case)"
-    print(f"{study.file}: study '{study.name}', protocol {study.protocol.name}")
-    print(f"axes: {axes}")
-    n_unique = len({c.case_id for c in study.cases})
-    print(f"{study.n_cases} cases" + (f" ({n_unique} distinct)" if n_unique != study.n_cases
-                                      else ""))
-    stages = study.stage_ids
-    prep = proto = longest = 0.0
-    seen: set[str] = set()
-    for c in study.cases:
-        a, b = c.spec.element_steps()
-        proto += b
-        longest = max(longest, a + b)
-        if c.stage_id not in seen:
-            seen.add(c.stage_id)
-            prep += a
-    archive = Path(args.output) if args.output else _default_archive(study)
-    store_root = Path(args.store) if args.store else default_store(archive)
-    state = StoreState()
-    if (store_root / "cases").is_dir():
-        st = Store(store_root, clean=False, create=False)
-        state = from_store(st, (c.case_id for c in study.cases), stages,
-                           lambda s: packing_path(st.packings_dir, s).exists())
-    done, calibration = state.done, state.calibration
-    rate = calibration.speed()
-    how = "measured in the store" if rate else "assumed"
-    rate = rate or DEFAULT_RATE
-    workers = args.workers or default_workers()
-    total = prep + proto
-    print(f"{len(stages)} preparation stages (packings shared by the cases that differ only "
-          "after preparation)")
-    if done:
-        print(f"{len(done)} of {n_unique} cases already finished in {store_root}")
-    # no case is shared between workers: the time is never below the longest case's (1000
-    # workers gave "<= 0 s"), as in study.estimate
-    bound = max(total / workers, longest) / rate
-    print(f"estimated cost: <= {total:.3g} element-steps (preparations {prep:.3g}, "
-          f"{study.protocol.name} {proto:.3g}); <= {_human_time(bound)} on "
-          f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
-          "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
-    est = estimate([(c.case_id, c.stage_id, c.spec) for c in study.cases], calibration,
-                   workers, DEFAULT_RATE, done, state.stages_done)
-    if not est.n_cases:
-        print("expected time: nothing to run")
-    elif not est.calibrated:
-        print(f"expected time: uncalibrated (no finished case of this kind in {store_root}): "
-              "the upper bound above")
-    else:
-        rest = (f"; {', '.join(est.uncalibrated)} uncalibrated (no records): at the bound "
-                f"and {DEFAULT_RATE:.3g} element-steps/s" if est.uncalibrated else "")
-        print(f"expected time: {_human_time(est.seconds)} on {workers} workers for the "
-              f"{est.n_cases} cases and {est.n_stages} packings to run, calibrated from "
-              f"{calibration.n_records} records of the store ({calibration.describe()}){rest}; "
-              "start-up (Numba cache, dask workers) not included")
-    problems = _path_problems(study, archive, store_root, bool(args.store),
-                              bool(args.output), est.n_cases > 0)
+    archive = Path(args.output) if args.output else default_archive(study)
+    est = estimate(study, archive, store=args.store, workers=args.workers)
+    print(est)
+    problems = _path_problems(study, archive, est.store, bool(args.store),
+                              bool(args.output), est.expected.n_cases > 0)
     for problem in problems:
         print(f"repose validate: {problem}", file=sys.stderr)
     return 1 if problems else 0
@@ -311,6 +241,7 @@ def _interrupt(signum: int, frame: object) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
+    from ..api import default_archive
     from ..execution.execute import check_paths, default_store, run_study
 
     # SIGTERM (and SIGINT where a non-interactive shell ignored it) stop the run like Ctrl-C:
@@ -319,7 +250,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _interrupt)
 
     study = _study(args)
-    archive = Path(args.output) if args.output else _default_archive(study)
+    archive = Path(args.output) if args.output else default_archive(study)
     batch = _batch_cluster(args)
     if args.dry_run:
         return _dry_run(args, study, archive, batch)
@@ -485,32 +416,17 @@ def cmd_plot_series(args: argparse.Namespace) -> int:
 
 def cmd_plot_packing(args: argparse.Namespace) -> int:
     """Fig. 2 style picture of the packing of one case (found through its stage id)."""
-    import numpy as np
-
-    from engine import Packing
-
     from .. import outputs
-    from ..analysis.structure import analyze_structure
-    from ..archive.query import QueryError, select
-    from ..execution.packings import load_packing, packing_path
-    from ..plots.figures import case_text
+    from ..api import case_packing
     from ..plots.pictures import packing_figure
 
     target = _output(args, "figure")
-    ds = select(_open(args), _where(args.where))
-    stages = sorted({str(v) for v in np.asarray(ds["stage_id"].values).ravel() if str(v)})
-    if len(stages) != 1:
-        raise QueryError(f"--where selects {len(stages)} packings; allowed: exactly one "
-                         "(select every axis of the preparation, e.g. aspect and seed)")
-    store = Path(args.store) if args.store else Path(args.archive).parent / "store"
-    packing = Packing.from_arrays(
-        load_packing(packing_path(store / "packings", stages[0])).arrays or {})
-    s = packing.state
-    result = analyze_structure(s.pos, s.grain_of, s.grain_start, planes=s.planes)
-    case = case_text(ds)  # the case's axes; the structure summary is the right panel's title
-    fig = packing_figure(s.pos, s.grain_of, s.grain_start, result,
-                         title=f"{case} — {packing.shape.name}" if case
-                         else f"{packing.shape.name}, seed {packing.seed}")
+    case = case_packing(_open(args), _where(args.where), args.store or None)
+    s = case.packing.state
+    shape, seed = case.packing.shape.name, case.packing.seed
+    fig = packing_figure(s.pos, s.grain_of, s.grain_start, case.structure, case.radius,
+                         title=f"{case.label} — {shape}" if case.label
+                         else f"{shape}, seed {seed}")
     print(outputs.save_figure(fig, target))
     return 0
 
