@@ -107,14 +107,21 @@ def write_study_keys() -> None:
 
 
 def check_engine_api(app, env) -> None:
-    """Every name of ``engine.__all__`` is documented (a warning otherwise: -W fails)."""
+    """Every name of ``engine.__all__`` and of ``workflows.__all__`` (the Python API, documented
+    where it is defined: ``workflows.api``) is documented (a warning otherwise: -W fails)."""
+    import workflows
+    from workflows import api
+
     documented = set(env.get_domain("py").objects)
-    missing = [n for n in engine.__all__ if f"engine.{n}" not in documented]
+    missing = [f"engine.{n}" for n in engine.__all__ if f"engine.{n}" not in documented]
+    missing += [f"workflows.{n}" for n in workflows.__all__
+                if f"{getattr(api, n).__module__}.{n}" not in documented
+                and f"workflows.api.{n}" not in documented]
     if missing:
         from sphinx.util import logging
 
         logging.getLogger(__name__).warning(
-            "engine.__all__ names without documentation: %s", ", ".join(missing))
+            "public names without documentation: %s", ", ".join(missing))
 
 
 def drop_type_docstrings(app, what, name, obj, options, lines) -> None:
