@@ -113,7 +113,7 @@ for f in friction_contacts friction_plates; do  # static friction (issue 19)
     repose reference runs/$f.nc --axis aspect > $R/${f}_reference.txt
     repose robustness runs/$f.nc --var theta_s > $R/${f}_robustness.txt
     for p in lattice drop; do
-      repose plot line runs/$f.nc --x $x --hue aspect --where preparation=$p -o $R/${f}_${p}.png
+      repose plot line runs/$f.nc --x $x --hue aspect --where preparation=$p --paper -o $R/${f}_${p}.png
     done
     repose plot phase runs/$f.nc --x $x --y aspect --where preparation=lattice -o $R/${f}_phase_lattice.png
     repose plot phase runs/$f.nc --x $x --y aspect --where preparation=drop -o $R/${f}_phase_drop.png
