@@ -11,7 +11,7 @@ import argparse
 from types import ModuleType
 from typing import Any
 
-from . import accuracy, engine, estimate, prepare, skips, stability, study, theta
+from . import accuracy, engine, estimate, minimizer, prepare, skips, stability, study, theta
 
 COMMANDS: dict[str, ModuleType] = {
     "engine": engine,
@@ -21,6 +21,7 @@ COMMANDS: dict[str, ModuleType] = {
     "skips": skips,
     "study": study,
     "theta": theta,
+    "minimizer": minimizer,
     "estimate": estimate,
 }
 

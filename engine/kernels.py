@@ -2110,3 +2110,864 @@ def compute_forces_friction(pos, vel, omega, grain_of, nbr_start, nbr_idx, half,
     _friction_forces(pos, vel, omega, vel, omega, dt, True, grain_of, mm, mm_e, mw, mw_e,
                      n_mobile, planes, p, gx, gy, spin, True, hist, plane_xi, anchor_xi,
                      hist.copy(), plane_xi.copy(), anchor_xi.copy(), out_force, out_tau, out_ovl)
+
+
+# ---- 9. energy minimisation (L-BFGS) -------------------------------------------------------------
+# The same U and the same rigid-body coordinates as FIRE (section 7), minimised by limited-memory
+# BFGS (Nocedal, Math. Comp. 35, 773, 1980; Nocedal & Wright, Numerical Optimization, 2006,
+# Alg. 7.4-7.5) with a backtracking Armijo line search. Frictionless only: a trial point of the
+# line search is an evaluation that is not kept, and the springs of section 8 would commit the
+# slip of every evaluation (minimization.check_method refuses friction).
+#   coordinates: mass-weighted, q = (sqrt(M) x, sqrt(M) y, sqrt(I) phi) per grain (phi only for
+#       grains that turn), so the gradient is -(F/sqrt(M), tau/sqrt(I)), the metric FIRE's
+#       fictitious dynamics uses;
+#   direction: the two-loop recursion over the last ``memory`` pairs (s, y), H0 = (s.y / y.y) I
+#       (first step: steepest descent, H0 = 1/(6 k_g), the stiffest packing mode);
+#       a direction that is not downhill resets the memory;
+#   step: alpha = 1, shortened so that no element moves more than max_move (as in FIRE: no
+#       jump across a contact) nor 0.4 skin (a trial beyond the list's reach is taken again
+#       after a rebuild at the accepted point), halved (or the minimum of the quadratic
+#       through U(0), U'(0), U(alpha), kept in [0.1, 0.5] alpha) until
+#       U(alpha) - U(0) <= c1 alpha U'(0);
+#   energy differences exactly: U(alpha) - U(0) = the difference of the elastic sums (small
+#       numbers: rounding 1e-16 of the elastic energy) plus the gravitational change computed
+#       from the move, -alpha sum sqrt(M) g.d; the total U (~ N M g H) would round at the level
+#       of the decreases near convergence (F^2/k per grain ~ 1e-15);
+#   a pair (s, y) with s.y <= 0 is not stored (BFGS needs positive curvature).
+# Converged as FIRE: every grain's |F| <= tol M g and every turning grain's |tau| <= tol M g r_g.
+# A rebuild between calls keeps the memory (the configuration is the one accepted last).
+
+LB_C1 = 1e-4  # Armijo's sufficient-decrease constant (Nocedal & Wright's value)
+LB_MAX_BACKTRACK = 40  # trials of one line search before a restart along -g (then STUCK)
+
+
+class LbfgsParams(NamedTuple):
+    """Flat float64 L-BFGS parameters (engine.MinimizeSettings made absolute)."""
+
+    memory: float  # pairs kept
+    tolerance: float  # residual relative to the weight (torque: weight x r_g)
+    max_move: float  # [length]
+    h0: float  # first inverse Hessian scale [time^2] (mass-weighted coordinates)
+
+
+@njit(**JIT_FLAGS)
+def _lb_loads(pos, com, grain_start, mm, mw, n_mobile, planes, p, gx, gy, mass, multi, force,
+              load):
+    """Conservative element forces and their grain loads (n_grain, 3) with the elastic energy:
+    (elastic energy [mass length^2/time^2], force residual / weight, torque residual /
+    (weight r_g), max overlap). mm, mw: each mobile-mobile and mobile-immobile pair once."""
+    dia = 2.0 * p.radius
+    dia2 = dia * dia
+    km = p.k_g * p.mass
+    radius = p.radius
+    fgx = p.mass * gx
+    fgy = p.mass * gy
+    ue = 0.0
+    om = 0.0
+    for i in range(n_mobile):
+        fx = fgx
+        fy = fgy
+        for q in range(planes.shape[0]):
+            d = planes[q, 0] * pos[i, 0] + planes[q, 1] * pos[i, 1] - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                fx += km * ov * planes[q, 0]
+                fy += km * ov * planes[q, 1]
+                ue += 0.5 * km * ov * ov
+                om = max(om, ov)
+        force[i, 0] = fx
+        force[i, 1] = fy
+    for k in range(mm.shape[0]):
+        iu = np.uint64(mm[k, 0])
+        ju = np.uint64(mm[k, 1])
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            r = math.sqrt(r2)
+            ov = dia - r
+            s = -km * ov / r
+            force[iu, 0] += s * dx
+            force[iu, 1] += s * dy
+            force[ju, 0] -= s * dx
+            force[ju, 1] -= s * dy
+            ue += 0.5 * km * ov * ov
+            om = max(om, ov)
+    for k in range(mw.shape[0]):
+        iu = np.uint64(mw[k, 0])
+        ju = np.uint64(mw[k, 1])
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            r = math.sqrt(r2)
+            ov = dia - r
+            s = -km * ov / r
+            force[iu, 0] += s * dx
+            force[iu, 1] += s * dy
+            ue += 0.5 * km * ov * ov
+            om = max(om, ov)
+    rf = 0.0
+    rt = 0.0
+    for g in range(mass.shape[0]):
+        fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
+        if not multi[g]:
+            tq = 0.0
+        load[g, 0] = fx
+        load[g, 1] = fy
+        load[g, 2] = tq
+        w = mass[g] * p.gravity
+        rf = max(rf, math.sqrt(fx * fx + fy * fy) / w)
+        rt = max(rt, abs(tq) / (w * p.radius))
+    return ue, rf, rt, om
+
+
+@njit(**INLINE_FLAGS)
+def _lb_dot(a, b):
+    """Sum of a * b over (n, 3) arrays."""
+    t = 0.0
+    for g in range(a.shape[0]):
+        for c in range(3):
+            t += a[g, c] * b[g, c]
+    return t
+
+
+@njit(**JIT_FLAGS)
+def _lb_direction(grad, s_mem, y_mem, rho, n_stored, head, gamma, alpha_k, out):
+    """out = -H grad by the two-loop recursion over the n_stored newest pairs (ring buffer, the
+    newest at head - 1); explicit loops (no temporaries: the recursion costs as much as a force
+    evaluation of these piles)."""
+    m = s_mem.shape[0]
+    n = grad.shape[0]
+    for g in range(n):
+        for c in range(3):
+            out[g, c] = grad[g, c]
+    for j in range(n_stored):
+        k = (head - 1 - j) % m
+        a = 0.0
+        for g in range(n):
+            for c in range(3):
+                a += s_mem[k, g, c] * out[g, c]
+        a *= rho[k]
+        alpha_k[k] = a
+        for g in range(n):
+            for c in range(3):
+                out[g, c] -= a * y_mem[k, g, c]
+    for g in range(n):
+        for c in range(3):
+            out[g, c] *= gamma
+    for j in range(n_stored):
+        k = (head - n_stored + j) % m
+        b = 0.0
+        for g in range(n):
+            for c in range(3):
+                b += y_mem[k, g, c] * out[g, c]
+        b = alpha_k[k] - rho[k] * b
+        for g in range(n):
+            for c in range(3):
+                out[g, c] += b * s_mem[k, g, c]
+    for g in range(n):
+        for c in range(3):
+            out[g, c] = -out[g, c]
+
+
+@njit(**JIT_FLAGS)
+def minimize_lbfgs(pos, com, angle, grain_start, body_offset, mass, inertia, nbr_start, nbr_idx,
+                   pos_ref, planes, p, lp, gravity_angle, mode, skin, max_iter, s_mem, y_mem, rho,
+                   lb_state, lb_counts, out):
+    """Up to max_iter L-BFGS iterations toward a local minimum of U (section comment).
+
+    Args:
+        pos: (n_elem, 2) element centres [length], moved with the grains.
+        com, angle: grain positions [length] and orientations [rad], changed in place.
+        grain_start, body_offset, mass, inertia: as for ``advance``.
+        nbr_start, nbr_idx, pos_ref: neighbour list built at pos_ref.
+        planes, p: flat walls and params.KernelParams (frictionless: p.mu and p.stick unused).
+        lp: LbfgsParams.
+        gravity_angle: theta [rad]; mode: SERIAL_HALF for a half list, else a full list.
+        skin: a rebuild is asked for when an element moved skin/2 from pos_ref [length].
+        max_iter: most iterations (accepted steps) to take.
+        s_mem, y_mem: (memory, n_grain, 3) the stored pairs; rho: (memory,) 1 / s.y; kept
+            between calls.
+        lb_state: (1,) float64 [gamma of the newest pair, 0 before the first].
+        lb_counts: (2,) int64 [pairs stored, ring head], kept between calls.
+        out: (3,) float64, filled with (force residual, torque residual, max overlap) at the
+            last accepted point.
+
+    Returns:
+        (status, iterations, force_evaluations): CONVERGED, OK (max_iter taken), REBUILD (the
+        list is stale for the next trial: rebuild at the current, accepted configuration and
+        call again), STUCK (no step lowers U), NONFINITE or OVERLAP.
+    """
+    n_mobile = body_offset.shape[0]
+    n_grain = com.shape[0]
+    limit2 = 0.25 * skin * skin
+    half = mode == SERIAL_HALF
+    mm, _mme, mw, _mwe = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    gx = p.gravity * math.sin(gravity_angle)
+    gy = -p.gravity * math.cos(gravity_angle)
+    multi = np.empty(n_grain, dtype=np.bool_)
+    reach = np.zeros(n_grain)
+    sq_m = np.empty(n_grain)
+    sq_i = np.empty(n_grain)
+    for g in range(n_grain):
+        multi[g] = grain_start[g + 1] - grain_start[g] > 1 or p.rolling > 0.0
+        for i in range(grain_start[g], grain_start[g + 1]):
+            d = math.sqrt(body_offset[i, 0] ** 2 + body_offset[i, 1] ** 2)
+            reach[g] = max(reach[g], d)
+        sq_m[g] = math.sqrt(mass[g])
+        sq_i[g] = math.sqrt(inertia[g])
+    force = np.empty((n_mobile, 2))
+    load = np.empty((n_grain, 3))
+    grad = np.zeros((n_grain, 3))
+    grad_t = np.zeros((n_grain, 3))
+    direc = np.zeros((n_grain, 3))
+    alpha_k = np.zeros(s_mem.shape[0])
+    com0 = com.copy()
+    ang0 = angle.copy()
+    m = s_mem.shape[0]
+    n_stored = lb_counts[0]
+    head = lb_counts[1]
+    gamma = lb_state[0]
+    # a trial stays within 0.4 skin of the accepted point, so that after a rebuild there (the
+    # REBUILD status) the next trial needs none
+    cap = min(lp.max_move, 0.4 * skin)
+
+    ue, rf, rt, om = _lb_loads(pos, com, grain_start, mm, mw, n_mobile, planes, p, gx, gy, mass,
+                               multi, force, load)
+    for g in range(n_grain):
+        grad[g, 0] = -load[g, 0] / sq_m[g]
+        grad[g, 1] = -load[g, 1] / sq_m[g]
+        grad[g, 2] = -load[g, 2] / sq_i[g] if multi[g] else 0.0
+    evals = 1
+    done = 0
+    status = OK
+    if rf <= lp.tolerance and rt <= lp.tolerance:
+        status = CONVERGED
+    while status == OK and done < max_iter:
+        if n_stored > 0:
+            _lb_direction(grad, s_mem, y_mem, rho, n_stored, head, gamma, alpha_k, direc)
+        else:
+            direc[:, :] = -lp.h0 * grad
+        slope = _lb_dot(grad, direc)
+        if not slope < 0.0:  # not downhill: forget the curvature seen so far
+            n_stored = 0
+            direc[:, :] = -lp.h0 * grad
+            slope = _lb_dot(grad, direc)
+        # the gravitational energy change per unit alpha, and the largest element move
+        dug = 0.0
+        vmax = 0.0
+        for g in range(n_grain):
+            dug -= sq_m[g] * (gx * direc[g, 0] + gy * direc[g, 1])
+            sp = (math.sqrt(direc[g, 0] ** 2 + direc[g, 1] ** 2) / sq_m[g]
+                  + abs(direc[g, 2]) / sq_i[g] * reach[g])
+            vmax = max(vmax, sp)
+        step = 1.0
+        if step * vmax > cap:
+            step = cap / vmax
+        com0[:, :] = com
+        ang0[:] = angle
+        accepted = False
+        rebuild = False
+        ue_t = ue
+        rf_t = rf
+        rt_t = rt
+        om_t = om
+        for _trial in range(LB_MAX_BACKTRACK):
+            for g in range(n_grain):
+                com[g, 0] = com0[g, 0] + step * direc[g, 0] / sq_m[g]
+                com[g, 1] = com0[g, 1] + step * direc[g, 1] / sq_m[g]
+                if multi[g]:
+                    angle[g] = ang0[g] + step * direc[g, 2] / sq_i[g]
+            n_bad, n_far = _fire_place(pos, com, angle, grain_start, body_offset, pos_ref, limit2)
+            if n_bad > 0:
+                status = NONFINITE
+                break
+            if n_far > 0:
+                rebuild = True
+                break
+            ue_t, rf_t, rt_t, om_t = _lb_loads(pos, com, grain_start, mm, mw, n_mobile, planes,
+                                               p, gx, gy, mass, multi, force, load)
+            evals += 1
+            du = (ue_t - ue) + step * dug
+            if du <= LB_C1 * step * slope:
+                accepted = True
+                break
+            # the minimum of the quadratic through U(0), U'(0) and U(step), within [0.1, 0.5]
+            denom = 2.0 * (du - slope * step)
+            nxt = -slope * step * step / denom if denom > 0.0 else 0.5 * step
+            step = min(max(nxt, 0.1 * step), 0.5 * step)
+        if status != OK:
+            break
+        if not accepted:
+            # back to the accepted point: the list was stale (rebuild and go on) or no step
+            # along this direction lowered U (a restart along -g, then STUCK)
+            com[:, :] = com0
+            angle[:] = ang0
+            _fire_place(pos, com, angle, grain_start, body_offset, pos_ref, limit2)
+            if rebuild:
+                status = REBUILD
+                break
+            if n_stored == 0:
+                status = STUCK
+                break
+            n_stored = 0
+            continue
+        if om_t > p.overlap_max:
+            status = OVERLAP
+            ue, rf, rt, om = ue_t, rf_t, rt_t, om_t
+            break
+        for g in range(n_grain):
+            grad_t[g, 0] = -load[g, 0] / sq_m[g]
+            grad_t[g, 1] = -load[g, 1] / sq_m[g]
+            grad_t[g, 2] = -load[g, 2] / sq_i[g] if multi[g] else 0.0
+        sy = 0.0
+        yy = 0.0
+        for g in range(n_grain):
+            for c in range(3):
+                sv = step * direc[g, c]
+                yv = grad_t[g, c] - grad[g, c]
+                s_mem[head, g, c] = sv
+                y_mem[head, g, c] = yv
+                sy += sv * yv
+                yy += yv * yv
+        if sy > 0.0 and yy > 0.0:
+            rho[head] = 1.0 / sy
+            gamma = sy / yy
+            head = (head + 1) % m
+            n_stored = min(n_stored + 1, m)
+        grad[:, :] = grad_t
+        ue, rf, rt, om = ue_t, rf_t, rt_t, om_t
+        done += 1
+        if rf <= lp.tolerance and rt <= lp.tolerance:
+            status = CONVERGED
+    lb_state[0] = gamma
+    lb_counts[0] = n_stored
+    lb_counts[1] = head
+    out[0] = rf
+    out[1] = rt
+    out[2] = om
+    return status, done, evals
+
+
+# ---- 10. sleeping --------------------------------------------------------------------------------
+# RunParams.sleep: grains at rest are put to sleep and not integrated, as game engines do (Box2D,
+# Bullet, PhysX: bodies at rest sleep and wake on contact). Semi-implicit Euler, serial, any list
+# (each pair once, ``upper_pairs``), frictionless and with static friction (section 8). A grain
+#   - falls asleep when, for ``hold`` time in a row, its fastest element is slower than ``speed``
+#     (|V| + |omega| reach) and its net force is below ``force`` x its weight M g (and, if it
+#     turns, its torque below force x M g r_g). Its velocities are then set to 0 and it stays
+#     where it is;
+#   - wakes when an awake element faster than ``wake_speed`` touches one of its elements, or
+#     when its net load changes by more than ``wake_force`` x M g (torque: x M g r_g) from the
+#     load it had on the first step asleep (taken then, with its own velocity zero: the damping
+#     of its last creep is not a load). Gravity is part of the load, so a turn of gravity by
+#     wake_force radians wakes every sleeper. An awake grain resting on a sleeping one (slower
+#     than wake_speed) does not wake it by touch: its weight is a load, and wakes it only when it
+#     changes by more than the threshold;
+#   - wakes with its island: the sleeping grains touching a grain that wakes (one layer; their
+#     own neighbours wake on the next steps if their loads change).
+# Forces between two sleeping elements, and of sleeping elements with walls, flat walls and
+# stick plates, are not recomputed: they are summed once whenever the set of sleepers changes
+# (``_frozen_loads``, with zero velocities, the springs as they are: a sleeping contact's spring
+# is frozen, not re-capped) and added to every step's live forces; pairs with an awake element
+# are computed every step as in section 8 (sleepers carry zero velocity there). While walls move
+# (move_walls) nothing sleeps. Every decision is taken in a fixed order over grains and pairs
+# after each step: the result does not depend on the thread count.
+
+
+class SleepParams(NamedTuple):
+    """Flat float64 sleeping thresholds (RunParams.sleep_*)."""
+
+    speed: float  # [length/time]
+    force: float  # [1] x the grain's weight
+    hold: float  # [time]
+    wake_speed: float  # [length/time]
+    wake_force: float  # [1] x the grain's weight
+
+
+@njit(**JIT_FLAGS)
+def _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake, amm, amm_e, amw, amw_e):
+    """The awake grains (list) and the pairs with an awake element (each in list order):
+    (n_awake, n_mm, n_mw)."""
+    n_awake = 0
+    for g in range(asleep.shape[0]):
+        if asleep[g] == 0:
+            awake[n_awake] = g
+            n_awake += 1
+    a = 0
+    for q in range(mm.shape[0]):
+        if asleep[grain_of[mm[q, 0]]] == 0 or asleep[grain_of[mm[q, 1]]] == 0:
+            amm[a, 0] = mm[q, 0]
+            amm[a, 1] = mm[q, 1]
+            amm_e[a] = mm_e[q]
+            a += 1
+    b = 0
+    for q in range(mw.shape[0]):
+        if asleep[grain_of[mw[q, 0]]] == 0:
+            amw[b, 0] = mw[q, 0]
+            amw[b, 1] = mw[q, 1]
+            amw_e[b] = mw_e[q]
+            b += 1
+    return n_awake, a, b
+
+
+@njit(**JIT_FLAGS)
+def _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p, spin, hist,
+                  plane_xi, anchor_xi, out_f, out_tau):
+    """Forces (n_mobile, 2) and spin torques (n_mobile,) on sleeping elements from sleeping
+    partners, walls, flat walls and stick plates, at zero velocity with the springs as they are
+    (section comment); 0 for awake elements."""
+    dia, dia2, km, _cn_m, _cn_w, _gs_m, _gs_w = _coefs(p)
+    radius = p.radius
+    m = p.mass
+    ktm = p.k_t * m
+    kgm = p.k_g * m
+    mu = p.mu
+    cap_p = p.mu_p * m * p.gravity
+    stick = p.stick > 0.0
+    out_f[:, :] = 0.0
+    out_tau[:] = 0.0
+    for i in range(n_mobile):
+        if asleep[grain_of[i]] == 0:
+            continue
+        fx = 0.0
+        fy = 0.0
+        tq = 0.0
+        if stick:
+            fax = -ktm * anchor_xi[i, 0]
+            fay = -ktm * anchor_xi[i, 1]
+            mag = math.sqrt(fax * fax + fay * fay)
+            if mag > cap_p:
+                fax *= cap_p / mag
+                fay *= cap_p / mag
+            fx += fax
+            fy += fay
+        for q in range(planes.shape[0]):
+            nx = planes[q, 0]
+            ny = planes[q, 1]
+            d = nx * pos[i, 0] + ny * pos[i, 1] - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                fx += kgm * ov * nx
+                fy += kgm * ov * ny
+                if mu > 0.0:
+                    _xi, ft = _cs_spring(plane_xi[i, q], 0.0, ktm, 0.0, mu * kgm * ov)
+                    fx -= ft * ny
+                    fy += ft * nx
+                    tq -= radius * ft
+        out_f[i, 0] = fx
+        out_f[i, 1] = fy
+        out_tau[i] = tq
+    for q in range(mm.shape[0]):
+        iu = np.uint64(mm[q, 0])
+        ju = np.uint64(mm[q, 1])
+        if asleep[grain_of[iu]] == 0 or asleep[grain_of[ju]] == 0:
+            continue
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            if mu > 0.0:
+                ax, ay, _ov, _xi, ft = _contact_cs(
+                    dx, dy, r2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, hist[mm_e[q]], dia, kgm,
+                    0.0, 0.0, 0.0, ktm, 0.0, mu, radius)
+                if spin:
+                    out_tau[iu] += radius * ft
+                    out_tau[ju] += radius * ft
+            else:
+                ax, ay, _ov = _contact(dx, dy, r2, 0.0, 0.0, dia, km, 0.0, 0.0)
+            out_f[iu, 0] += ax
+            out_f[iu, 1] += ay
+            out_f[ju, 0] -= ax
+            out_f[ju, 1] -= ay
+    for q in range(mw.shape[0]):
+        iu = np.uint64(mw[q, 0])
+        ju = np.uint64(mw[q, 1])
+        if asleep[grain_of[iu]] == 0:
+            continue
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            if mu > 0.0:
+                ax, ay, _ov, _xi, ft = _contact_cs(
+                    dx, dy, r2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, hist[mw_e[q]], dia, kgm,
+                    0.0, 0.0, 0.0, ktm, 0.0, mu, radius)
+                if spin:
+                    out_tau[iu] += radius * ft
+            else:
+                ax, ay, _ov = _contact(dx, dy, r2, 0.0, 0.0, dia, km, 0.0, 0.0)
+            out_f[iu, 0] += ax
+            out_f[iu, 1] += ay
+
+
+@njit(**JIT_FLAGS)
+def _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_e, n_mw,
+                  n_mobile, planes, p, gx, gy, spin, dt, wake_speed, hist, plane_xi, anchor_xi,
+                  frozen, frozen_tau, touched, force, tau):
+    """One step's element forces with sleepers (section comment): awake elements as in
+    ``_friction_forces`` (dynamics: slip h v_t, h = dt); sleeping ones gravity plus their frozen
+    loads; the pairs with an awake element live. touched[g] = 1 for a sleeping grain an awake
+    element faster than wake_speed touches. Returns the largest overlap of the live forces."""
+    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
+    radius = p.radius
+    m = p.mass
+    md_m = 0.5 * m if p.reduced_mass > 0.0 else m
+    ktm = p.k_t * m
+    kgm = p.k_g * m
+    mu = p.mu
+    cap_p = p.mu_p * m * p.gravity
+    stick = p.stick > 0.0
+    ws2 = wake_speed * wake_speed
+    om_all = 0.0
+    fgx = m * gx
+    fgy = m * gy
+    for i in range(n_mobile):
+        if asleep[grain_of[i]] != 0:
+            force[i, 0] = fgx + frozen[i, 0]
+            force[i, 1] = fgy + frozen[i, 1]
+            tau[i] = frozen_tau[i]
+            continue
+        xi_ = pos[i, 0]
+        yi_ = pos[i, 1]
+        vxi = vel[i, 0]
+        vyi = vel[i, 1]
+        wi = omega[grain_of[i]] if spin else 0.0
+        fx, fy = _body_force(vxi, vyi, p, gx, gy)
+        tq = 0.0
+        if stick:
+            ax_ = anchor_xi[i, 0] + dt * vxi
+            ay_ = anchor_xi[i, 1] + dt * vyi
+            fax = -ktm * ax_
+            fay = -ktm * ay_
+            mag = math.sqrt(fax * fax + fay * fay)
+            if mag > cap_p:
+                sc = cap_p / mag
+                fax *= sc
+                fay *= sc
+                ax_ = -fax / ktm
+                ay_ = -fay / ktm
+            anchor_xi[i, 0] = ax_
+            anchor_xi[i, 1] = ay_
+            fx += fax
+            fy += fay
+        for q in range(planes.shape[0]):
+            nx = planes[q, 0]
+            ny = planes[q, 1]
+            d = nx * xi_ + ny * yi_ - planes[q, 2]
+            if d < radius:
+                ov = radius - d
+                ax, ay = _plane_force(ov, vxi, vyi, nx, ny, p)
+                fx += ax
+                fy += ay
+                if mu > 0.0:
+                    vt = -vxi * ny + vyi * nx - radius * wi
+                    fn = abs(kgm * ov - p.gamma * m * (vxi * nx + vyi * ny))
+                    xi, ft = _cs_spring(plane_xi[i, q] + dt * vt, vt, ktm, p.gamma_t * m,
+                                        mu * fn)
+                    plane_xi[i, q] = xi
+                    fx -= ft * ny
+                    fy += ft * nx
+                    tq -= radius * ft
+                else:
+                    plane_xi[i, q] = 0.0
+                om_all = max(om_all, ov)
+            else:
+                plane_xi[i, q] = 0.0
+        force[i, 0] = fx
+        force[i, 1] = fy
+        tau[i] = tq
+    gm_m = p.gamma * md_m
+    gm_w = p.gamma * m
+    ct_m = p.gamma_t * md_m
+    ct_w = p.gamma_t * m
+    for q in range(n_mm):
+        iu = np.uint64(amm[q, 0])
+        ju = np.uint64(amm[q, 1])
+        k = amm_e[q]
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            gi = grain_of[iu]
+            gj = grain_of[ju]
+            dvx = vel[iu, 0] - vel[ju, 0]
+            dvy = vel[iu, 1] - vel[ju, 1]
+            if asleep[gi] != 0:
+                if vel[ju, 0] ** 2 + vel[ju, 1] ** 2 > ws2:
+                    touched[gi] = 1
+            elif asleep[gj] != 0:
+                if vel[iu, 0] ** 2 + vel[iu, 1] ** 2 > ws2:
+                    touched[gj] = 1
+            if mu > 0.0:
+                wsum = omega[gi] + omega[gj] if spin else 0.0
+                ax, ay, ov, xi, ft = _contact_cs(
+                    dx, dy, r2, dvx, dvy, wsum, 0.0, 0.0, 0.0, dt, True, hist[k], dia, kgm,
+                    gm_m, cn_m, gs_m, ktm, ct_m, mu, radius)
+                hist[k] = xi
+                if spin:
+                    tau[iu] += radius * ft
+                    tau[ju] += radius * ft
+            else:
+                ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_m, gs_m)
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            force[ju, 0] -= ax
+            force[ju, 1] -= ay
+            om_all = max(om_all, ov)
+        else:
+            hist[k] = 0.0
+    for q in range(n_mw):
+        iu = np.uint64(amw[q, 0])
+        ju = np.uint64(amw[q, 1])
+        k = amw_e[q]
+        dx = pos[ju, 0] - pos[iu, 0]
+        dy = pos[ju, 1] - pos[iu, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < dia2:
+            dvx = vel[iu, 0] - vel[ju, 0]
+            dvy = vel[iu, 1] - vel[ju, 1]
+            if mu > 0.0:
+                wsum = omega[grain_of[iu]] if spin else 0.0
+                ax, ay, ov, xi, ft = _contact_cs(
+                    dx, dy, r2, dvx, dvy, wsum, 0.0, 0.0, 0.0, dt, True, hist[k], dia, kgm,
+                    gm_w, cn_w, gs_w, ktm, ct_w, mu, radius)
+                hist[k] = xi
+                if spin:
+                    tau[iu] += radius * ft
+            else:
+                ax, ay, ov = _contact(dx, dy, r2, dvx, dvy, dia, km, cn_w, gs_w)
+            force[iu, 0] += ax
+            force[iu, 1] += ay
+            om_all = max(om_all, ov)
+        else:
+            hist[k] = 0.0
+    return om_all
+
+
+@njit(**JIT_FLAGS)
+def _euler_awake(dt, awake, n_awake, grain_start, body_offset, inv_mass, inertia, force, tau,
+                 pos, vel, com, angle, com_vel, omega, acc, alpha, pos_ref, limit2, rolling):
+    """``_euler_friction`` over the awake grains only: (n non-finite, n beyond the limit)."""
+    n_bad = 0
+    n_far = 0
+    for a in range(n_awake):
+        g = awake[a]
+        s = grain_start[g]
+        e = grain_start[g + 1]
+        if e - s == 1:
+            x, y, vx, vy, ax, ay = _euler_point(com[g, 0], com[g, 1], com_vel[g, 0],
+                                                com_vel[g, 1], force[s, 0], force[s, 1],
+                                                inv_mass[g], dt)
+            com[g, 0] = x
+            com[g, 1] = y
+            com_vel[g, 0] = vx
+            com_vel[g, 1] = vy
+            acc[g, 0] = ax
+            acc[g, 1] = ay
+            pos[s, 0] = x
+            pos[s, 1] = y
+            vel[s, 0] = vx
+            vel[s, 1] = vy
+            if rolling:
+                al = tau[s] / inertia[g]
+                w = omega[g] + dt * al
+                omega[g] = w
+                angle[g] += dt * w
+                alpha[g] = al
+            b, f = _check_move(x, y, pos_ref[s, 0], pos_ref[s, 1], limit2)
+            n_bad += b
+            n_far += f
+            continue
+        x = com[g, 0]
+        y = com[g, 1]
+        fx = 0.0
+        fy = 0.0
+        tq = 0.0
+        for i in range(s, e):
+            fx += force[i, 0]
+            fy += force[i, 1]
+            tq += (pos[i, 0] - x) * force[i, 1] - (pos[i, 1] - y) * force[i, 0] + tau[i]
+        x, y, a_, vx, vy, w, ax, ay, al = _euler_body(
+            x, y, angle[g], com_vel[g, 0], com_vel[g, 1], omega[g], fx, fy, tq, inv_mass[g],
+            inertia[g], dt)
+        com[g, 0] = x
+        com[g, 1] = y
+        angle[g] = a_
+        com_vel[g, 0] = vx
+        com_vel[g, 1] = vy
+        omega[g] = w
+        acc[g, 0] = ax
+        acc[g, 1] = ay
+        alpha[g] = al
+        c = math.cos(a_)
+        sn = math.sin(a_)
+        for i in range(s, e):
+            xe, ye, vxe, vye = _place_one(c, sn, body_offset[i, 0], body_offset[i, 1], x, y, vx,
+                                          vy, w)
+            pos[i, 0] = xe
+            pos[i, 1] = ye
+            vel[i, 0] = vxe
+            vel[i, 1] = vye
+            b, f = _check_move(xe, ye, pos_ref[i, 0], pos_ref[i, 1], limit2)
+            n_bad += b
+            n_far += f
+    return n_bad, n_far
+
+
+@njit(**JIT_FLAGS)
+def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omega, acc, alpha,
+                  mass, reach, turns, force, tau, load, mm, asleep, rest_time, sleep_load,
+                  touched, waking):
+    """The sleep decisions after a step (section comment), in grain order: returns the number of
+    grains that fell asleep or woke. load: (n_grain, 3) the step's net loads (filled here);
+    touched: from the force pass (cleared here); waking: (n_grain,) work array."""
+    n_grain = mass.shape[0]
+    changes = 0
+    for g in range(n_grain):
+        fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
+        for i in range(grain_start[g], grain_start[g + 1]):
+            tq += tau[i]
+        if not turns[g]:
+            tq = 0.0
+        load[g, 0] = fx
+        load[g, 1] = fy
+        load[g, 2] = tq
+        w = mass[g] * p.gravity
+        waking[g] = 0
+        if asleep[g] == 0:
+            speed = math.sqrt(com_vel[g, 0] ** 2 + com_vel[g, 1] ** 2) + abs(omega[g]) * reach[g]
+            quiet = (speed < sp.speed and math.sqrt(fx * fx + fy * fy) < sp.force * w
+                     and abs(tq) < sp.force * w * p.radius)
+            rest_time[g] = rest_time[g] + dt if quiet else 0.0
+        elif touched[g] != 0:
+            waking[g] = 1
+        elif asleep[g] == 2:
+            sleep_load[g, 0] = fx
+            sleep_load[g, 1] = fy
+            sleep_load[g, 2] = tq
+            asleep[g] = 1
+        else:
+            dfx = fx - sleep_load[g, 0]
+            dfy = fy - sleep_load[g, 1]
+            if (math.sqrt(dfx * dfx + dfy * dfy) > sp.wake_force * w
+                    or abs(tq - sleep_load[g, 2]) > sp.wake_force * w * p.radius):
+                waking[g] = 1
+        touched[g] = 0
+    # the island: sleeping grains touching a grain that wakes (one layer)
+    dia2 = 4.0 * p.radius * p.radius
+    for q in range(mm.shape[0]):
+        gi = grain_of[mm[q, 0]]
+        gj = grain_of[mm[q, 1]]
+        if (waking[gi] == 1 and asleep[gj] != 0 and waking[gj] == 0) or (
+                waking[gj] == 1 and asleep[gi] != 0 and waking[gi] == 0):
+            dx = pos[mm[q, 1], 0] - pos[mm[q, 0], 0]
+            dy = pos[mm[q, 1], 1] - pos[mm[q, 0], 1]
+            if dx * dx + dy * dy < dia2:
+                if waking[gi] == 0:
+                    waking[gi] = 2
+                else:
+                    waking[gj] = 2
+    for g in range(n_grain):
+        if waking[g] != 0:
+            asleep[g] = 0
+            rest_time[g] = 0.0
+            changes += 1
+        elif asleep[g] == 0 and rest_time[g] >= sp.hold:
+            asleep[g] = 2
+            com_vel[g, 0] = 0.0
+            com_vel[g, 1] = 0.0
+            omega[g] = 0.0
+            acc[g, 0] = 0.0
+            acc[g, 1] = 0.0
+            alpha[g] = 0.0
+            for i in range(grain_start[g], grain_start[g + 1]):
+                vel[i, 0] = 0.0
+                vel[i, 1] = 0.0
+            changes += 1
+    return changes
+
+
+@njit(**JIT_FLAGS)
+def advance_sleep(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc, alpha,
+                  grain_start, grain_of, body_offset, mass, inertia, nbr_start, nbr_idx, pos_ref,
+                  planes, hist, plane_xi, anchor_xi, asleep, rest_time, sleep_load, p, sp,
+                  gravity_angle, gravity_rate, move_walls, n_steps, skin, half):
+    """``advance_friction`` with sleeping grains (section comment): semi-implicit Euler, serial;
+    frictionless when p.mu = 0 and no stick plates (the history arrays are then zeros).
+
+    Args: as for ``advance_friction``, and asleep, rest_time, sleep_load: the State's sleeping
+    arrays (updated in place); sp: SleepParams.
+
+    Returns:
+        (status, steps_done, gravity_angle, max_overlap, n_asleep) as ``advance``; n_asleep: the
+        grains asleep at the end.
+    """
+    n_mobile = body_offset.shape[0]
+    n_grain = mass.shape[0]
+    limit2 = 0.25 * skin * skin
+    dt = p.dt
+    theta = gravity_angle
+    inv_mass = 1.0 / mass
+    mm, mm_e, mw, mw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    rolling = p.rolling > 0.0
+    spin = rolling or mass.shape[0] < n_mobile
+    reach = np.zeros(n_grain)
+    turns = np.empty(n_grain, dtype=np.bool_)
+    for g in range(n_grain):
+        turns[g] = grain_start[g + 1] - grain_start[g] > 1 or rolling
+        for i in range(grain_start[g], grain_start[g + 1]):
+            d = math.sqrt(body_offset[i, 0] ** 2 + body_offset[i, 1] ** 2)
+            reach[g] = max(reach[g], d)
+    if move_walls:  # nothing sleeps while walls move
+        for g in range(n_grain):
+            asleep[g] = 0
+            rest_time[g] = 0.0
+    awake = np.empty(n_grain, dtype=np.int64)
+    amm = np.empty_like(mm)
+    amm_e = np.empty_like(mm_e)
+    amw = np.empty_like(mw)
+    amw_e = np.empty_like(mw_e)
+    frozen = np.zeros((n_mobile, 2))
+    frozen_tau = np.zeros(n_mobile)
+    touched = np.zeros(n_grain, dtype=np.int64)
+    waking = np.zeros(n_grain, dtype=np.int64)
+    load = np.zeros((n_grain, 3))
+    n_awake, n_mm, n_mw = _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake, amm, amm_e,
+                                      amw, amw_e)
+    _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p, spin, hist,
+                  plane_xi, anchor_xi, frozen, frozen_tau)
+    ovl[:] = 0.0
+    om = 0.0
+    for step in range(n_steps):
+        gx = p.gravity * math.sin(theta)
+        gy = -p.gravity * math.cos(theta)
+        om_step = _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_e,
+                                n_mw, n_mobile, planes, p, gx, gy, spin, dt, sp.wake_speed, hist,
+                                plane_xi, anchor_xi, frozen, frozen_tau, touched, force, tau)
+        n_bad, n_far = _euler_awake(dt, awake, n_awake, grain_start, body_offset, inv_mass,
+                                    inertia, force, tau, pos, vel, com, angle, com_vel, omega,
+                                    acc, alpha, pos_ref, limit2, rolling)
+        if move_walls:
+            w_bad, w_far = _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2)
+            n_bad += w_bad
+            n_far += w_far
+        else:
+            changes = _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel,
+                                    omega, acc, alpha, mass, reach, turns, force, tau, load, mm,
+                                    asleep, rest_time, sleep_load, touched, waking)
+            if changes > 0:
+                n_awake, n_mm, n_mw = _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake,
+                                                  amm, amm_e, amw, amw_e)
+                _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p,
+                              spin, hist, plane_xi, anchor_xi, frozen, frozen_tau)
+        theta += gravity_rate * dt
+        om = max(om, om_step)
+        if n_bad > 0:
+            return NONFINITE, step + 1, theta, om, n_grain - n_awake
+        if om_step > p.overlap_max:
+            return OVERLAP, step + 1, theta, om, n_grain - n_awake
+        if n_far > 0:
+            return REBUILD, step + 1, theta, om, n_grain - n_awake
+    return OK, n_steps, theta, om, n_grain - n_awake

@@ -29,19 +29,26 @@ fires) and leaves every velocity at zero. It runs the serial kernel whatever the
 from __future__ import annotations
 
 import math
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import kernels
-from .errors import Unstable
-from .params import field_meta, param
+from .errors import ParameterError, Unstable
+from .params import ContactParams, check_choices, field_meta, param
 from .simulation import Simulation
 from .state import State
 
 MINIMIZE_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "stuck", "stopped")
+MinimizeMethod = Literal["fire", "lbfgs"]
+MINIMIZE_METHODS: tuple[str, ...] = typing.get_args(MinimizeMethod)
+LBFGS_FRICTION = ("'fire' with static friction (mu > 0 or stick plates): each force evaluation "
+                  "commits the springs' slips, and a line search evaluates trial points it "
+                  "does not keep")
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,9 @@ class MinimizeSettings:
     """FIRE energy minimiser (module docstring).
 
     Attributes:
+        method: 'fire' (FIRE 2.0, the reference; static friction needs it) or 'lbfgs'
+            (limited-memory BFGS with a backtracking line search, kernels section 9;
+            frictionless piles only) over the same coordinates, to the same tolerance.
         tolerance: convergence: max grain |F| / (M g) and max rigid-grain |tau| / (M g r_g)
             both at most this [1] (module docstring: why 1e-4).
         max_iterations: cap of one minimisation [1]; beyond it the result says not converged.
@@ -65,8 +75,10 @@ class MinimizeSettings:
             ('stuck') [1].
         max_move: no element moves further than this per iteration [r_g].
         check_every: iterations between two ``until`` checks [1].
+        memory: 'lbfgs': curvature pairs (s, y) kept [1].
     """
 
+    method: MinimizeMethod = param("fire", "1", "energy minimiser")
     tolerance: float = param(1e-4, "1", "convergence: max grain force / weight")
     max_iterations: int = param(50_000, "1", "iteration cap of one minimisation")
     dt_max: float = param(0.5, "1", "largest FIRE step / undamped Euler step limit")
@@ -80,15 +92,17 @@ class MinimizeSettings:
     max_uphill: int = param(2000, "1", "uphill iterations in a row before giving up")
     max_move: float = param(0.05, "1", "largest move of an element per iteration, in r_g")
     check_every: int = param(100, "1", "iterations between two stop checks")
+    memory: int = param(5, "1", "lbfgs: curvature pairs kept")
 
     def __post_init__(self) -> None:
         name = type(self).__name__
+        check_choices(self)
         for key in ("tolerance", "dt_max", "dt_start", "dt_min", "max_move", "alpha_start",
                     "f_alpha", "f_dec"):
             v = getattr(self, key)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}.{key} = {v!r}; allowed: > 0")
-        for key in ("max_iterations", "n_delay", "max_uphill", "check_every"):
+        for key in ("max_iterations", "n_delay", "max_uphill", "check_every", "memory"):
             v = getattr(self, key)
             if isinstance(v, bool) or int(v) != v or v < (0 if key == "n_delay" else 1):
                 low = 0 if key == "n_delay" else 1
@@ -121,6 +135,23 @@ class MinimizeSettings:
             max_uphill=float(self.max_uphill), tolerance=float(self.tolerance),
             max_move=float(self.max_move * radius),
         )
+
+    def lbfgs_params(self, k_g: float, radius: float) -> kernels.LbfgsParams:
+        """The absolute L-BFGS parameters for k_g [1/time^2] and r_g [length]; the first
+        inverse-Hessian scale is that of the stiffest packing mode, 1 / (6 k_g) [time^2]."""
+        return kernels.LbfgsParams(memory=float(self.memory), tolerance=float(self.tolerance),
+                                   max_move=float(self.max_move * radius),
+                                   h0=1.0 / (6.0 * k_g))
+
+
+def check_method(settings: MinimizeSettings, contact: ContactParams) -> None:
+    """Refuse 'lbfgs' for a contact law with static friction (kernels section 9).
+
+    Raises:
+        ParameterError: naming MinimizeSettings.method.
+    """
+    if settings.method == "lbfgs" and contact.friction:
+        raise ParameterError("MinimizeSettings", "method", settings.method, LBFGS_FRICTION)
 
 
 @dataclass(frozen=True)
@@ -175,6 +206,7 @@ def minimize(
 
     Raises:
         ValueError: gravity is 0 (the tolerance is relative to the weight).
+        ParameterError: 'lbfgs' with static friction (``check_method``).
         Unstable: non-finite positions or an overlap beyond the run's bound.
     """
     settings = settings or MinimizeSettings()
@@ -184,6 +216,9 @@ def minimize(
             f"ContactParams.gravity = {contact.gravity!r} with a minimisation; allowed: > 0 "
             "(the convergence tolerance is relative to the grains' weight)"
         )
+    check_method(settings, contact)
+    if settings.method == "lbfgs":
+        return _minimize_lbfgs(sim, settings, until)
     s = sim.state
     fp = settings.kernel_params(contact.k_g, contact.radius)
     s.vel[:] = 0.0
@@ -253,6 +288,83 @@ def minimize(
         _history_off(s, nbr_start, nbr_idx, hist, half)
     s.com_vel[:] = 0.0
     s.omega[:] = 0.0
+    s.acc[:] = 0.0
+    s.alpha[:] = 0.0
+    return MinimizeResult(
+        converged=status_name == "converged",
+        status=status_name,
+        iterations=iterations,
+        force_evaluations=evaluations,
+        residual_force=float(out[0]),
+        residual_torque=float(out[1]),
+        rebuilds=rebuilds,
+        max_overlap=float(out[2]),
+    )
+
+
+def _minimize_lbfgs(
+    sim: Simulation,
+    settings: MinimizeSettings,
+    until: Callable[[Simulation], bool] | None,
+) -> MinimizeResult:
+    """``minimize`` by L-BFGS (kernels section 9; frictionless): the same driver loop, the
+    memory kept across rebuilds; ``iterations`` counts accepted steps."""
+    s = sim.state
+    contact = sim.contact
+    lp = settings.lbfgs_params(contact.k_g, contact.radius)
+    s.vel[:] = 0.0
+    s.com_vel[:] = 0.0
+    s.omega[:] = 0.0
+    sim.rebuild()
+    rebuilds = 1
+    pos_ref = s.pos.copy()
+    nbr_start, nbr_idx = sim.neighbor_list()
+    m = int(settings.memory)
+    s_mem = np.zeros((m, s.n_grain, 3))
+    y_mem = np.zeros((m, s.n_grain, 3))
+    rho = np.zeros(m)
+    lb_state = np.zeros(1)
+    lb_counts = np.zeros(2, dtype=np.int64)
+    out = np.zeros(3)
+    iterations = 0
+    evaluations = 0
+    status_name = "max_iterations"
+    while True:
+        n = min(settings.check_every, settings.max_iterations - iterations)
+        status, done, evals = kernels.minimize_lbfgs(
+            s.pos, s.com, s.angle, s.grain_start, s.body_offset, s.mass, s.inertia, nbr_start,
+            nbr_idx, pos_ref, s.planes, sim.kp, lp, s.gravity_angle, sim.mode,
+            sim.run_params.skin, n, s_mem, y_mem, rho, lb_state, lb_counts, out,
+        )
+        iterations += int(done)
+        evaluations += int(evals)
+        if status == kernels.REBUILD:
+            sim.rebuild()
+            rebuilds += 1
+            pos_ref[...] = s.pos
+            nbr_start, nbr_idx = sim.neighbor_list()
+            continue
+        if status == kernels.NONFINITE:
+            raise Unstable("nonfinite", iterations,
+                           f"non-finite positions after {iterations} L-BFGS iterations")
+        if status == kernels.OVERLAP:
+            raise Unstable(
+                "overlap", iterations,
+                f"overlap {out[2]:.4g} beyond {sim.run_params.overlap_max_fraction:g} r_g = "
+                f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
+                "minimisation; k_g is too soft for the load",
+            )
+        if status == kernels.CONVERGED:
+            status_name = "converged"
+            break
+        if status == kernels.STUCK:
+            status_name = "stuck"
+            break
+        if until is not None and until(sim):
+            status_name = "stopped"
+            break
+        if iterations >= settings.max_iterations:
+            break
     s.acc[:] = 0.0
     s.alpha[:] = 0.0
     return MinimizeResult(

@@ -260,6 +260,20 @@ class RunParams:
             'overdamped' (inertia dropped: each grain's velocity solves the force balance
             F(x, v) = 0, see kernels "overdamped dynamics"; positions by explicit Euler,
             ``integrator`` unused). Overdamped needs viscous plate friction with eta > 0.
+        sleep: grains at rest sleep (kernels section 10): not integrated, their contact forces
+            with each other frozen, until touched by a moving grain or loaded differently.
+            Semi-implicit Euler, serial, inertial dynamics only. False: today's kernels, bit
+            for bit.
+        sleep_speed: a grain falls asleep while its fastest element is slower than this
+            [length/time] ...
+        sleep_force: ... and its net force below this fraction of its weight (torque: of
+            weight x r_g) [1] ...
+        sleep_hold: ... for this long without a break [time].
+        wake_speed: a sleeping grain wakes when an awake element faster than this touches it
+            [length/time] ...
+        wake_force: ... or when its net load changes by more than this fraction of its weight
+            (torque: weight x r_g) from its load on falling asleep; gravity turning by
+            wake_force radians counts as much [1].
     """
 
     dt: float = param(0.01, "time", "time step")
@@ -270,11 +284,21 @@ class RunParams:
     newton3: bool = param(True, "1", "half neighbour list and Newton's third law")
     energy_check_every: int = param(2000, "1", "steps between energy-growth checks")
     dynamics: Dynamics = param("inertial", "1", "equations of motion")
+    sleep: bool = param(False, "1", "grains at rest sleep")
+    sleep_speed: float = param(1e-4, "length/time", "sleep: largest element speed")
+    sleep_force: float = param(0.01, "1", "sleep: largest net force / weight")
+    sleep_hold: float = param(10.0, "time", "sleep: time the thresholds must hold")
+    wake_speed: float = param(1e-3, "length/time", "wake: speed of a touching element")
+    wake_force: float = param(0.05, "1", "wake: change of the net load / weight")
 
     def __post_init__(self) -> None:
         own = "RunParams"
         check_range(own, "dt", self.dt, 0.0, open_low=True)
         check_range(own, "skin", self.skin, 0.0, open_low=True)
+        for name in ("sleep_speed", "sleep_force", "sleep_hold", "wake_speed", "wake_force"):
+            check_range(own, name, getattr(self, name), 0.0, open_low=True)
+        if not isinstance(self.sleep, (bool, np_bool)):
+            raise ParameterError(own, "sleep", self.sleep, "true or false")
         check_range(own, "overlap_max_fraction", self.overlap_max_fraction, 0.0, 2.0,
                     open_low=True)
         check_choices(self)
@@ -300,6 +324,8 @@ def check_dynamics(contact: ContactParams, run: RunParams) -> None:
             "RunParams", "integrator", run.integrator,
             "'euler' with static friction (mu > 0 or stick plates; the frictional kernels "
             "integrate by semi-implicit Euler)")
+    if run.sleep:
+        check_sleep(run)
     if run.dynamics != "overdamped":
         return
     if contact.plate_friction not in ("viscous", "stick"):
@@ -312,6 +338,20 @@ def check_dynamics(contact: ContactParams, run: RunParams) -> None:
             "RunParams", "dynamics", run.dynamics,
             f"'inertial' with eta = {contact.eta!r} (overdamped: a grain without contacts has "
             "no defined velocity without plate drag)")
+
+
+SLEEP_SCHEME = ("false with {key} = {value!r}: the sleeping kernel (kernels section 10) "
+                "integrates the inertial dynamics by semi-implicit Euler, serially")
+
+
+def check_sleep(run: RunParams) -> None:
+    """Refuse sleeping with a scheme the sleeping kernel does not integrate (ParameterError
+    naming RunParams.sleep, with the field that excludes it)."""
+    for key, ok in (("dynamics", run.dynamics == "inertial"), ("integrator",
+                    run.integrator == "euler"), ("parallel", not run.parallel)):
+        if not ok:
+            raise ParameterError("RunParams", "sleep", run.sleep,
+                                 SLEEP_SCHEME.format(key=key, value=getattr(run, key)))
 
 
 def as_kernel(contact: ContactParams, run: RunParams) -> KernelParams:

@@ -114,6 +114,9 @@ class PrepareSettings:
             at 0.45 (dt = 0.0401 at the defaults), is the cheapest scheme whose dropped piles
             matched the Euler dt = 0.01 reference in P_d, psi6 and Theta_s within seed scatter
             (benchmarks/prepare.md).
+        prep_sleep: drop only, with an explicit prep_integrator: grains at rest sleep during
+            the drop (RunParams.sleep with the model's sleep thresholds; kernels section 10);
+            the packing is returned with every grain awake.
     """
 
     method: Method = param("drop", "1", "preparation")
@@ -135,6 +138,7 @@ class PrepareSettings:
     lattice_relax: LatticeRelax = param("minimize", "1", "relaxation of the placed lattice")
     prep_integrator: PrepIntegrator = param("euler", "1", "integrator of the drop")
     prep_dt_fraction: float = param(0.45, "1", "drop step as a fraction of its stability limit")
+    prep_sleep: bool = param(False, "1", "drop: grains at rest sleep")
 
     def __post_init__(self) -> None:
         own = "PrepareSettings"
@@ -425,6 +429,7 @@ def _finish(
     n_grains: int, wall_t0: float, extra_steps: int = 0, extra_element_steps: int = 0,
 ) -> Packing:
     s = sim.state
+    s.wake_all()  # a packing is at rest; sleeping is the drop's business
     _x, h = surface_profile(s, sim.contact.radius, 0.0, box.right_x)
     # the columns touching the walls are shadowed by the lining; use the inner ones
     inner = h[1:-1] if h.shape[0] > 2 else h
@@ -465,7 +470,8 @@ def preparation_run(
         return run
     limit = critical_dt(contact, settings.prep_integrator)
     return replace(run, integrator=settings.prep_integrator, dynamics="inertial",
-                   dt=float(settings.prep_dt_fraction * limit))
+                   dt=float(settings.prep_dt_fraction * limit),
+                   sleep=bool(settings.prep_sleep))
 
 
 def prepare(
@@ -549,6 +555,9 @@ def _drop(
     angles = np.zeros(0)
     vels = np.zeros((0, 2))
     omegas = np.zeros(0)
+    asleep = np.zeros(0, dtype=np.int64)
+    rest_time = np.zeros(0)
+    sleep_load = np.zeros((0, 3))
     accs = np.zeros((0, 2))
     alphas = np.zeros(0)
     time_now = 0.0
@@ -575,6 +584,8 @@ def _drop(
             coms, angles = st.com.copy(), st.angle.copy()
             vels, omegas = st.com_vel.copy(), st.omega.copy()
             accs, alphas = st.acc.copy(), st.alpha.copy()
+            asleep, rest_time = st.asleep.copy(), st.rest_time.copy()
+            sleep_load = st.sleep_load.copy()
             time_now, step_now = st.time, st.step
             steps_total += sim.counters.steps
             element_steps_total += sim.counters.element_steps
@@ -584,12 +595,18 @@ def _drop(
         omegas = np.concatenate([omegas, [0.0]])
         accs = np.concatenate([accs, [[0.0, 0.0]]])
         alphas = np.concatenate([alphas, [0.0]])
+        asleep = np.concatenate([asleep, [0]])
+        rest_time = np.concatenate([rest_time, [0.0]])
+        sleep_load = np.concatenate([sleep_load, [[0.0, 0.0, 0.0]]])
         k = coms.shape[0]
         state = build_state([shape] * k, coms, angles, wall_pos, wall_id, contact.mass, r, planes)
         state.com_vel[:] = vels
         state.omega[:] = omegas
         state.acc[:] = accs
         state.alpha[:] = alphas
+        state.asleep[:] = asleep
+        state.rest_time[:] = rest_time
+        state.sleep_load[:] = sleep_load
         _sync_element_velocities(state)
         state.time, state.step = time_now, step_now
         if sim is not None:

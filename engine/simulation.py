@@ -36,7 +36,8 @@ from .state import State
 SORT_MIN_ELEMENTS = 10_000
 # the State fields that the kernels change (copied between the public and the sorted State)
 _ELEMENT_FIELDS = ("pos", "vel")
-_GRAIN_FIELDS = ("com", "angle", "com_vel", "omega", "acc", "alpha")
+_GRAIN_FIELDS = ("com", "angle", "com_vel", "omega", "acc", "alpha", "asleep", "rest_time",
+                 "sleep_load")
 # the per-element friction history (rows: mobile elements)
 _MOBILE_HISTORY = ("plane_xi", "anchor_xi")
 
@@ -137,6 +138,13 @@ class Simulation:
         self.dt_limit = (check_dt(self.contact, self.run_params) if check_step
                          else step_limit(self.contact, self.run_params)[0])
         self.kp = as_kernel(self.contact, self.run_params)
+        rp = self.run_params
+        # sleeping (kernels section 10): its own kernel, frictionless or frictional
+        self.sleep = rp.sleep
+        self._sp = kernels.SleepParams(
+            speed=float(rp.sleep_speed), force=float(rp.sleep_force), hold=float(rp.sleep_hold),
+            wake_speed=float(rp.wake_speed), wake_force=float(rp.wake_force))
+        self.asleep = 0  # grains asleep after the last kernel call
         # the damping-only force pass of the overdamped velocity solve
         self._kp_damping = self.kp._replace(k_g=0.0, gravity=0.0)
         self.gravity_rate = 0.0
@@ -431,6 +439,18 @@ class Simulation:
                         rp.skin,
                     )
                     self.counters.cg_iterations += int(iters)
+                    phase = 0
+                elif self.sleep:
+                    status, done, theta, om, asleep = kernels.advance_sleep(
+                        s.pos, s.vel, self._force, self._tau, self._ovl, s.com, s.angle,
+                        s.com_vel, s.omega, s.acc, s.alpha, s.grain_start, s.grain_of,
+                        s.body_offset, s.mass, s.inertia, self._nbr_start, self._nbr_idx,
+                        self._pos_ref, s.planes, self._hist, s.plane_xi, s.anchor_xi, s.asleep,
+                        s.rest_time, s.sleep_load, self.kp, self._sp, s.gravity_angle,
+                        self.gravity_rate, self.move_walls, n, rp.skin,
+                        self.mode == kernels.SERIAL_HALF,
+                    )
+                    self.asleep = int(asleep)
                     phase = 0
                 elif self.friction:
                     status, done, theta, om = kernels.advance_friction(

@@ -17,12 +17,15 @@ from .shapes import Shape
 
 _FLOAT_FIELDS = (
     "pos", "vel", "body_offset", "com", "angle", "com_vel", "omega", "acc", "alpha",
-    "mass", "inertia", "planes", "contact_xi", "plane_xi", "anchor_xi",
+    "mass", "inertia", "planes", "contact_xi", "plane_xi", "anchor_xi", "rest_time",
+    "sleep_load",
 )
-_INT_FIELDS = ("grain_of", "grain_start", "wall_id", "contacts")
+_INT_FIELDS = ("grain_of", "grain_start", "wall_id", "contacts", "asleep")
 # the contact history (static friction, kernels section 8): states saved before it existed
 # have none, which is the state of a frictionless pile
 HISTORY_FIELDS = ("contacts", "contact_xi", "plane_xi", "anchor_xi")
+# sleeping (kernels section 10): states saved before it existed have none (every grain awake)
+SLEEP_FIELDS = ("asleep", "rest_time", "sleep_load")
 
 
 @dataclass(eq=False)
@@ -53,6 +56,11 @@ class State:
         plane_xi: (n_mobile, n_plane) the same against each flat wall [length].
         anchor_xi: (n_mobile, 2) each element's displacement since its stick-slip plate anchor
             last slid [length].
+        asleep: (n_grain,) sleeping (kernels section 10): 0 awake, 1 asleep, 2 asleep with
+            its reference load still to be taken.
+        rest_time: (n_grain,) how long an awake grain has met the sleep thresholds [time].
+        sleep_load: (n_grain, 3) a sleeping grain's net force and torque when it fell asleep
+            (its wake reference) [force], [force length].
         gravity_angle: theta of SPEC §1 [rad]; gravity is g (sin theta, -cos theta).
         time: simulated time [time].
         step: steps taken.
@@ -77,6 +85,9 @@ class State:
     contact_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     plane_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     anchor_xi: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    asleep: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    rest_time: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    sleep_load: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
     gravity_angle: float = 0.0
     time: float = 0.0
     step: int = 0
@@ -96,6 +107,12 @@ class State:
             self.plane_xi = np.zeros((n_mobile, n_plane))
         if self.anchor_xi.size == 0:
             self.anchor_xi = np.zeros((n_mobile, 2))
+        if self.asleep.size == 0:
+            self.asleep = np.zeros(n_grain, dtype=np.int64)
+        if self.rest_time.size == 0:
+            self.rest_time = np.zeros(n_grain)
+        if self.sleep_load.size == 0:
+            self.sleep_load = np.zeros((n_grain, 3))
         checks = {
             "pos": (self.pos.shape, (n_elem, 2)),
             "vel": (self.vel.shape, (n_elem, 2)),
@@ -113,6 +130,9 @@ class State:
             "contact_xi": (self.contact_xi.shape, (self.contacts.shape[0],)),
             "plane_xi": (self.plane_xi.shape, (n_mobile, n_plane)),
             "anchor_xi": (self.anchor_xi.shape, (n_mobile, 2)),
+            "asleep": (self.asleep.shape, (n_grain,)),
+            "rest_time": (self.rest_time.shape, (n_grain,)),
+            "sleep_load": (self.sleep_load.shape, (n_grain, 3)),
         }
         for name, (got, want) in checks.items():
             if got != want:
@@ -158,10 +178,17 @@ class State:
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray | float | int]) -> State:
         names = (*_FLOAT_FIELDS, *_INT_FIELDS, "gravity_angle", "time", "step")
-        missing = [n for n in names if n not in arrays and n not in HISTORY_FIELDS]
+        missing = [n for n in names
+                   if n not in arrays and n not in HISTORY_FIELDS + SLEEP_FIELDS]
         if missing:
             raise ValueError(f"State.from_arrays: missing {missing}")
         return cls(**{n: arrays[n] for n in names if n in arrays})  # type: ignore[arg-type]
+
+    def wake_all(self) -> None:
+        """Every grain awake, its rest time forgotten (sleeping, kernels section 10)."""
+        self.asleep[:] = 0
+        self.rest_time[:] = 0.0
+        self.sleep_load[:] = 0.0
 
     def mobile_pos(self) -> NDArray[np.float64]:
         return self.pos[: self.n_mobile]
