@@ -11,12 +11,13 @@ one run:
 - ``lbfgs``: L-BFGS (``MinimizeSettings(method="lbfgs")``, kernels section 9), stopping at Θs.
 
 Per pile: Θs of each, the force evaluations, minimisations and the process CPU time of each tilt
-[s]. Over all piles: ``record_all_cost`` (median and total of fire_all / fire CPU), whether the
+[s]. Over all piles: ``record_all`` (the cost of fire_all over fire's: median over piles and of
+the totals, CPU and force evaluations), whether the
 surface Θs is the same with and without ``record_all`` (it need not be: with it, a coarse
 increment that fires the 'fraction' detector alone is halved, so the path differs), and
 ``lbfgs``: the fraction of piles whose Θs agrees with FIRE's within the aqs bracket
-(``bisection_tolerance``, 0.1°), the largest difference and the cost ratio fire / lbfgs
-(median over piles and of the totals). A minimiser finds "the same Θs" on a pile when
+(``bisection_tolerance``, 0.1°), the largest difference and the cost of fire over lbfgs's
+(median over piles and of the totals). Every variant is compiled on a small pile first. A minimiser finds "the same Θs" on a pile when
 |ΔΘs| <= the bracket (or neither finds one by max_angle).
 
 CPU times are per tilt in one process; the load average at the start and the end is recorded
@@ -56,6 +57,16 @@ def tilt_settings(variant: str) -> Any:
                         minimize=MinimizeSettings(method=method))
 
 
+def warm_up(variants: tuple[str, ...]) -> None:
+    """Compile every variant's kernels on a small pile, so no pile's CPU time holds a compile."""
+    from engine import Box, PrepareSettings, linear_nmer, prepare, tilt
+
+    pk = prepare(Box(width=8.0, height=14.0), linear_nmer(2, 0.8),
+                 settings=PrepareSettings(method="lattice", n_elements=100), seed=0)
+    for v in variants:
+        tilt(pk, settings=tilt_settings(v))
+
+
 def one_pile(n: int, method: str, seed: int, cache: str, variants: tuple[str, ...]
              ) -> dict[str, Any]:
     """Tilt one pile by every variant; its record."""
@@ -87,7 +98,8 @@ def same(d: float) -> bool:
 
 
 def _pair(piles: list[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
-    """How variant b compares with a over the piles: Θs agreement and CPU / evaluations."""
+    """How variant b compares with a over the piles: Θs agreement, and the cost of a over the
+    cost of b (CPU and force evaluations; > 1: b is cheaper)."""
     diffs = [difference(p[a]["theta_s"], p[b]["theta_s"]) for p in piles]
     finite = [abs(d) for d in diffs if math.isfinite(d)]
     cpu_a = sum(p[a]["cpu_s"] for p in piles)
@@ -123,9 +135,9 @@ def _pair(piles: list[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
 def summarise(piles: list[dict[str, Any]], variants: tuple[str, ...]) -> dict[str, Any]:
     out: dict[str, Any] = {"piles": len(piles)}
     if "fire_all" in variants and "fire" in variants:
-        out["record_all"] = _pair(piles, "fire", "fire_all")
+        out["record_all"] = _pair(piles, "fire_all", "fire")
     if "fire" in variants and "lbfgs" in variants:
-        out["lbfgs"] = _pair(piles, "lbfgs", "fire")
+        out["lbfgs"] = _pair(piles, "fire", "lbfgs")
     return out
 
 
@@ -141,6 +153,7 @@ def bench_minimizer(seeds: int, shapes: list[int], preparations: list[str], cach
                 r = json.loads(line)
                 done[(r["shape"], r["preparation"], r["seed"])] = r
     prov = provenance()
+    warm_up(variants)
     keys = [(n, m, s) for s in range(seeds) for n in shapes for m in preparations]
     for n, m, s in keys:
         key = (SHAPE_NAMES.get(n, str(n)), m, s)
@@ -163,8 +176,8 @@ def format_report(res: dict[str, Any]) -> str:
     lines = [f"bench minimizer: {res['piles']} piles of {res['n_elements']} elements (load at "
              f"start {res['provenance']['load_average_1_5_15'][0]:.2f}, end "
              f"{res['load_average_end_1_5_15'][0]:.2f})"]
-    for key, label in (("record_all", "record_all (fire_all / fire)"),
-                       ("lbfgs", "L-BFGS (fire / lbfgs)")):
+    for key, label in (("record_all", "record_all: cost fire_all / fire"),
+                       ("lbfgs", "L-BFGS: cost fire / lbfgs")):
         if key not in res:
             continue
         c = res[key]

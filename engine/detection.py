@@ -57,7 +57,8 @@ class DetectorSettings:
             r_g [1].
         wall_margin: surface grains closer than this many grain lengths to a side wall are left
             out [1].
-        record_all: go on tilting after theta_s until every detector has fired.
+        record_all: go on tilting after theta_s until every detector has fired (False: the
+            tilt stops at theta_s and the other detector's angle is nan).
         displacement: d*, 'fraction': displacement threshold in units of r_g [1].
         min_fraction: f*, 'fraction': fraction of mobile elements that must exceed it [1].
         min_elements: 'fraction': and at least this many elements [1].
@@ -72,7 +73,11 @@ class DetectorSettings:
     surface_displacement: float = param(1.0, "1", "surface detector: grain displacement, in r_g")
     surface_length: float = param(10.0, "1", "surface detector: moved surface length, in r_g")
     wall_margin: float = param(1.0, "1", "surface detector: side-wall margin, in grain lengths")
-    record_all: bool = param(True, "1", "tilt on until every detector has fired")
+    # off by default (issue 21): tilting on after Theta_s until the other detector fired cost
+    # up to 2.3x the tilt's CPU on Table I's piles and changed the surface Theta_s of 3 of 12
+    # (a coarse increment the 'fraction' detector alone fails is halved: another path);
+    # benchmarks/minimizer.md
+    record_all: bool = param(False, "1", "tilt on until every detector has fired")
     displacement: float = param(0.25, "1", "avalanche displacement threshold, in r_g")
     min_fraction: float = param(0.02, "1", "fraction of elements beyond the threshold")
     min_elements: int = param(3, "1", "least number of elements beyond the threshold")

@@ -2825,6 +2825,7 @@ def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omeg
     touched: from the force pass (cleared here); waking: (n_grain,) work array."""
     n_grain = mass.shape[0]
     changes = 0
+    n_waking = 0
     for g in range(n_grain):
         fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
         for i in range(grain_start[g], grain_start[g + 1]):
@@ -2855,9 +2856,10 @@ def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omeg
                     or abs(tq - sleep_load[g, 2]) > sp.wake_force * w * p.radius):
                 waking[g] = 1
         touched[g] = 0
+        n_waking += waking[g]
     # the island: sleeping grains touching a grain that wakes (one layer)
     dia2 = 4.0 * p.radius * p.radius
-    for q in range(mm.shape[0]):
+    for q in range(mm.shape[0] if n_waking > 0 else 0):
         gi = grain_of[mm[q, 0]]
         gj = grain_of[mm[q, 1]]
         if (waking[gi] == 1 and asleep[gj] != 0 and waking[gj] == 0) or (

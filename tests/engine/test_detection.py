@@ -162,7 +162,8 @@ def test_one_tilt_records_both_definitions(mode):
     pk = prepare(Box(width=12.8, height=12.0), linear_nmer(2, 2 * R_G),
                  settings=PrepareSettings(method="drop", n_elements=120), seed=3)
     tilt_settings = {"mode": mode, "step": 1.0, "max_angle": 60.0}
-    both = tilt(pk, settings=TiltSettings(**tilt_settings))
+    both = tilt(pk, settings=TiltSettings(**tilt_settings,
+                                          detector=DetectorSettings(record_all=True)))
     assert both.theta_s == both.theta_surface
     assert math.isfinite(both.theta_surface) and math.isfinite(both.theta_fraction)
     assert both.history_surface_length.shape == both.history_theta.shape
@@ -174,7 +175,7 @@ def test_one_tilt_records_both_definitions(mode):
         assert math.isnan(alone.theta_fraction)
         assert alone.history_theta[-1] == alone.theta_s  # it stops at its own answer
     fraction = tilt(pk, settings=TiltSettings(**tilt_settings, detector=DetectorSettings(
-        kind="fraction")))
+        kind="fraction", record_all=True)))
     assert fraction.theta_s == fraction.theta_fraction
     if mode == "steps":  # one path whichever detector decides: the same two angles
         assert (fraction.theta_surface, fraction.theta_fraction) == (
