@@ -17,8 +17,9 @@ surface Θs is the same with and without ``record_all`` (it need not be: with it
 increment that fires the 'fraction' detector alone is halved, so the path differs), and
 ``lbfgs``: the fraction of piles whose Θs agrees with FIRE's within the aqs bracket
 (``bisection_tolerance``, 0.1°), the largest difference and the cost of fire over lbfgs's
-(median over piles and of the totals). Every variant is compiled on a small pile first. A minimiser finds "the same Θs" on a pile when
-|ΔΘs| <= the bracket (or neither finds one by max_angle).
+(median over piles and of the totals). Every variant is compiled on a small pile first. A
+minimiser finds "the same Θs" on a pile when |ΔΘs| <= the bracket (or neither finds one by
+max_angle).
 
 CPU times are per tilt in one process; the load average at the start and the end is recorded
 (on a loaded machine CPU time is inflated much less than wall time, but not at all times equally:
