@@ -62,7 +62,11 @@ SCHEMES: dict[str, tuple[PrepIntegrator, float]] = {
     "verlet_0.38": ("verlet", 0.38),  # dt 0.0199 at the defaults
     "euler_0.45": ("euler", 0.45),  # dt 0.0401
     "verlet_0.76": ("verlet", 0.76),  # dt 0.0398
+    "euler_0.45_sleep": ("euler", 0.45),  # the same with sleeping grains (kernels section 10)
 }
+# schemes whose drop puts grains at rest to sleep (PrepareSettings.prep_sleep)
+SLEEPING = ("euler_0.45_sleep",)
+TILTS = ("steps", "aqs")
 DEFAULT_SCHEMES = (REFERENCE, "verlet_0.38", "euler_0.45")
 METRICS = ("p_d", "p_d_bulk", "psi6", "theta_s")
 FAMILY_ALPHA = 0.05
@@ -72,12 +76,17 @@ PASS_RULE = ("pass: for every shape, Welch t-test p >= 0.05/m on P_d, p_d_bulk, 
              "reference mean); m = the scheme's number of tests (family-wise 5 %, Bonferroni)")
 
 
-def pile_key(n: int, seed: int, scheme: str) -> str:
-    return f"{scheme}/n{n}/s{seed}"
+def pile_key(n: int, seed: int, scheme: str, tilt_mode: str = "steps",
+             feed: str = "stream") -> str:
+    return (f"{scheme}/n{n}/s{seed}" + (f"/{tilt_mode}" if tilt_mode != "steps" else "")
+            + (f"/{feed}" if feed != "stream" else ""))
 
 
-def run_pile(n: int, seed: int, scheme: str) -> dict[str, Any]:
-    """Prepare one dropped pile with ``scheme``, analyse it and tilt it by the reference tilt."""
+def run_pile(n: int, seed: int, scheme: str, tilt_mode: str = "steps",
+             feed: str = "stream") -> dict[str, Any]:
+    """Prepare one dropped pile with ``scheme``, analyse it and tilt it by the reference tilt
+    ('steps': 0.5° dynamic steps, the 'fraction' detector) or by Table I's ('aqs': the default
+    surface detector, stopping at Theta_s)."""
     from engine import (
         Box,
         ContactParams,
@@ -94,17 +103,20 @@ def run_pile(n: int, seed: int, scheme: str) -> dict[str, Any]:
     contact = ContactParams()
     model = RunParams()
     settings = PrepareSettings(method="drop", n_elements=N_ELEMENTS, prep_integrator=integrator,
-                               prep_dt_fraction=fraction)
+                               prep_dt_fraction=fraction, prep_sleep=scheme in SLEEPING,
+                               feed=feed)  # type: ignore[arg-type]
     with cpu_timer() as t_prep:
         pk = prepare(Box(width=BOX[0], height=BOX[1]), linear_nmer(n, 2.0 * contact.radius),
                      contact, model, settings, seed=seed)
     values, _meta = structure_variables(pk, contact.radius)
     with cpu_timer() as t_tilt:
-        res = tilt(pk, contact, model, TiltSettings(mode="steps", step=0.5,
-                                                    detector=reference_detector()))
+        tilt_settings = (TiltSettings(mode="steps", step=0.5, detector=reference_detector())
+                         if tilt_mode == "steps" else TiltSettings(mode="aqs"))
+        res = tilt(pk, contact, model, tilt_settings)
     info = pk.info
     return {
-        "key": pile_key(n, seed, scheme), "scheme": scheme, "n": n, "seed": seed,
+        "key": pile_key(n, seed, scheme, tilt_mode, feed), "scheme": scheme, "tilt": tilt_mode,
+        "feed": feed, "n": n, "seed": seed,
         "prep_integrator": integrator, "prep_dt_fraction": fraction, "prep_dt": info.dt,
         "settled": info.settled, "prep_steps": info.prep_steps,
         "prep_element_steps": info.prep_element_steps, "prep_time": info.prep_time,
@@ -165,7 +177,7 @@ def compare(ref: list[float], other: list[float], m_tests: int) -> dict[str, Any
 
 
 def pooled_theta(by: dict[tuple[str, int], list[dict[str, Any]]], scheme: str,
-                 shapes: list[int], m_tests: int) -> dict[str, Any]:
+                 shapes: list[int], m_tests: int, reference: str = REFERENCE) -> dict[str, Any]:
     """Theta_s of every shape at once: each pile's Theta_s minus its shape's reference mean.
 
     A scheme that shifts every shape the same way is seen with ~sqrt(3) more piles than per
@@ -177,7 +189,7 @@ def pooled_theta(by: dict[tuple[str, int], list[dict[str, Any]]], scheme: str,
     a: list[float] = []
     b: list[float] = []
     for n in shapes:
-        ref = [r["theta_s"] for r in by.get((REFERENCE, n), []) if math.isfinite(r["theta_s"])]
+        ref = [r["theta_s"] for r in by.get((reference, n), []) if math.isfinite(r["theta_s"])]
         oth = [r["theta_s"] for r in by.get((scheme, n), []) if math.isfinite(r["theta_s"])]
         if len(ref) < 2 or len(oth) < 2:
             return {}
@@ -194,7 +206,8 @@ def pooled_theta(by: dict[tuple[str, int], list[dict[str, Any]]], scheme: str,
     return out
 
 
-def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int]) -> dict:
+def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int],
+              reference: str = REFERENCE) -> dict:
     """Per scheme and shape: costs, metrics, tests against the reference, and the verdict."""
     from scipy import stats
 
@@ -210,7 +223,7 @@ def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int])
         undecided = False  # a test without two piles on either side
         for n in shapes:
             rs = by.get((sch, n), [])
-            refs = by.get((REFERENCE, n), [])
+            refs = by.get((reference, n), [])
             if not rs:
                 complete = False
                 continue
@@ -226,7 +239,7 @@ def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int])
             }
             for k in METRICS:
                 entry[k] = _stats([r[k] for r in rs])
-            if sch != REFERENCE and refs:
+            if sch != reference and refs:
                 ref_cpu = median([r["prep_cpu_s"] for r in refs])
                 entry["prep_cpu_ratio_to_reference"] = entry["prep_cpu_s_median"] / ref_cpu
                 tests: dict[str, Any] = {}
@@ -251,13 +264,13 @@ def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int])
                 complete = complete and len(rs) == len(refs)
             per_shape[str(n)] = entry
         pooled: dict[str, Any] = {}
-        if sch != REFERENCE:
-            pooled = pooled_theta(by, sch, shapes, m_tests)
+        if sch != reference:
+            pooled = pooled_theta(by, sch, shapes, m_tests, reference)
             if pooled:
                 ok_all = ok_all and not pooled["fails"]
             else:
                 undecided = True
-        verdict = "reference" if sch == REFERENCE else (
+        verdict = "reference" if sch == reference else (
             "fail" if not ok_all else "undecided" if undecided else "pass")
         out[sch] = {"shapes": per_shape, "theta_s_pooled": pooled, "verdict": verdict,
                     "complete": complete, "bonferroni_level": FAMILY_ALPHA / m_tests}
@@ -265,19 +278,24 @@ def summarise(rows: list[dict[str, Any]], schemes: list[str], shapes: list[int])
 
 
 def bench_prepare(seeds: int, schemes: list[str], shapes: list[int],
-                  checkpoint: Path | None) -> dict[str, Any]:
+                  checkpoint: Path | None, reference: str = REFERENCE, tilt_mode: str = "steps",
+                  feed: str = "stream") -> dict[str, Any]:
     """Run (or resume) every pile, seed by seed so a partial run stays balanced; summarise."""
     prov = provenance()
     done = read_checkpoint(checkpoint)
     rows: list[dict[str, Any]] = []
+    warmed = False
     for seed in range(seeds):
         for n in shapes:
             for sch in schemes:
-                key = pile_key(n, seed, sch)
+                key = pile_key(n, seed, sch, tilt_mode, feed)
                 if key in done:
                     rows.append(done[key])
                     continue
-                row = run_pile(n, seed, sch)
+                if not warmed:  # no pile's CPU time holds a compile
+                    warm_up(schemes, tilt_mode)
+                    warmed = True
+                row = run_pile(n, seed, sch, tilt_mode, feed)
                 log_stderr(f"{key}: prep {row['prep_cpu_s']:.1f} cpu-s {row['prep_steps']} steps "
                            f"dt {row['prep_dt']:.4g}, P_d {row['p_d']:.3f}, psi6 "
                            f"{row['psi6']:.3f}, theta_s {row['theta_s']:.1f}, tilt "
@@ -294,14 +312,31 @@ def bench_prepare(seeds: int, schemes: list[str], shapes: list[int],
     return {
         "provenance": prov, "load_average_end": load_end,
         "scene": {"n_elements": N_ELEMENTS, "box": list(BOX), "method": "drop",
-                  "feed": "stream", "shapes": shapes, "seeds": seeds},
-        "tilt": "TiltSettings(mode='steps', step=0.5), RunParams() (Euler, dt 0.01) for all",
+                  "feed": feed, "shapes": shapes, "seeds": seeds},
+        "tilt": ("TiltSettings(mode='steps', step=0.5), RunParams() (Euler, dt 0.01) for all"
+                 if tilt_mode == "steps" else
+                 "TiltSettings(mode='aqs') (the surface detector, Table I's tilt) for all"),
         "schemes": {s: {"prep_integrator": SCHEMES[s][0],
-                        "prep_dt_fraction": None if SCHEMES[s][0] == "model" else SCHEMES[s][1]}
+                        "prep_dt_fraction": None if SCHEMES[s][0] == "model" else SCHEMES[s][1],
+                        "prep_sleep": s in SLEEPING}
                     for s in schemes},
-        "reference": REFERENCE, "pass_rule": PASS_RULE,
-        "summary": summarise(rows, schemes, shapes), "piles": rows,
+        "reference": reference, "pass_rule": PASS_RULE,
+        "summary": summarise(rows, schemes, shapes, reference), "piles": rows,
     }
+
+
+def warm_up(schemes: list[str], tilt_mode: str) -> None:
+    """Compile the kernels of every scheme and of the tilt on a small drop."""
+    from engine import Box, PrepareSettings, TiltSettings, linear_nmer, prepare, tilt
+
+    for sch in schemes:
+        integrator, fraction = SCHEMES[sch]
+        pk = prepare(Box(width=8.0, height=14.0), linear_nmer(2, 0.8),
+                     settings=PrepareSettings(n_elements=20, prep_integrator=integrator,
+                                              prep_dt_fraction=fraction,
+                                              prep_sleep=sch in SLEEPING), seed=0)
+    tilt(pk, settings=TiltSettings(mode="aqs") if tilt_mode == "aqs" else
+         TiltSettings(mode="steps", step=5.0, max_angle=10.0, detector=reference_detector()))
 
 
 def _fmt(s: dict[str, float], digits: int = 3) -> str:
@@ -345,6 +380,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated, from {', '.join(SCHEMES)}")
     p.add_argument("--shapes", default=",".join(map(str, SHAPES)), help="elements per grain")
     p.add_argument("--checkpoint", default=None, help="JSON-lines file of finished piles (resume)")
+    p.add_argument("--reference", default=REFERENCE,
+                   help=f"the scheme the others are tested against ({REFERENCE})")
+    p.add_argument("--tilt", choices=TILTS, default="steps",
+                   help="the tilt of every pile: steps (0.5 deg dynamic steps, the 'fraction' "
+                        "detector) or aqs (Table I's: the surface detector)")
+    p.add_argument("--feed", choices=("stream", "slow"), default="stream", help="drop feed")
     p.add_argument("--out", default=None, help="also write the JSON object to this file")
 
 
@@ -352,15 +393,18 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``repose bench prepare``."""
     schemes = [s for s in args.schemes.split(",") if s]
     bad = [s for s in schemes if s not in SCHEMES]
-    if bad or REFERENCE not in schemes:
+    if bad or args.reference not in schemes:
         print(f"repose bench prepare: --schemes = {args.schemes!r}; allowed: a list of "
-              f"{', '.join(SCHEMES)} that includes {REFERENCE}", file=sys.stderr)
+              f"{', '.join(SCHEMES)} that includes {args.reference} (--reference)",
+              file=sys.stderr)
         return 2
     shapes = [int(x) for x in args.shapes.split(",") if x]
     ckpt = Path(args.checkpoint) if args.checkpoint else None
-    res = jsonable(bench_prepare(args.seeds, schemes, shapes, ckpt))
+    res = jsonable(bench_prepare(args.seeds, schemes, shapes, ckpt, args.reference, args.tilt,
+                                 args.feed))
     res["command"] = " ".join(
         ["repose bench prepare"] + (["--json"] if args.json else [])
         + [f"--seeds {args.seeds}", f"--schemes {args.schemes}", f"--shapes {args.shapes}"]
-        + ([f"--checkpoint {args.checkpoint}"] if args.checkpoint else []))
+        + ([f"--checkpoint {args.checkpoint}"] if args.checkpoint else [])
+        + [f"--reference {args.reference}", f"--tilt {args.tilt}", f"--feed {args.feed}"])
     return emit(res, args.out, args.json, format_report)
