@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +45,8 @@ class CollapseSettings:
         stop_at_rest: stop once the pile is at rest (rest criterion of ``rest``).
         detrend_window: running-mean window removed from V_x before measuring pulses [time].
         rest: rest criterion (rest_vmax, rest_ke, hold, check_every of a PrepareSettings).
+        sleep: grains at rest sleep during the collapse (RunParams.sleep with the model's
+            thresholds, kernels section 10; the model's integrator must then be Euler).
     """
 
     duration: float = param(3000.0, "time", "longest run after the wall moves")
@@ -56,6 +58,7 @@ class CollapseSettings:
     stop_at_rest: bool = param(True, "1", "stop once the pile is at rest")
     detrend_window: float = param(100.0, "time", "running-mean window removed from V_x")
     rest: PrepareSettings = field(default_factory=PrepareSettings)
+    sleep: bool = param(False, "1", "grains at rest sleep")
 
     def __post_init__(self) -> None:
         check_positive(self, "duration", "sample_every", "window_length", "window_every",
@@ -166,7 +169,8 @@ def collapse(
     n_mobile = state.n_mobile
     right = np.flatnonzero(state.wall_id == RIGHT) + n_mobile
     state.pos[right, 0] = box.width
-    sim = Simulation(state, contact, run)
+    state.wake_all()
+    sim = Simulation(state, contact, replace(run, sleep=run.sleep or settings.sleep))
     dt = run.dt
     sample = max(1, round(settings.sample_every / dt))
     win_every = max(1, round(settings.window_every / dt))

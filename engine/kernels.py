@@ -2468,11 +2468,15 @@ def minimize_lbfgs(pos, com, angle, grain_start, body_offset, mass, inertia, nbr
 #   - wakes with its island: the sleeping grains touching a grain that wakes (one layer; their
 #     own neighbours wake on the next steps if their loads change).
 # Forces between two sleeping elements, and of sleeping elements with walls, flat walls and
-# stick plates, are not recomputed: they are summed once whenever the set of sleepers changes
-# (``_frozen_loads``, with zero velocities, the springs as they are: a sleeping contact's spring
-# is frozen, not re-capped) and added to every step's live forces; pairs with an awake element
-# are computed every step as in section 8 (sleepers carry zero velocity there). While walls move
-# (move_walls) nothing sleeps. Every decision is taken in a fixed order over grains and pairs
+# stick plates, are not recomputed: a grain that falls asleep adds them to its elements' frozen
+# loads (and the reactions to its sleeping partners'), a grain that wakes takes them out again
+# (``_grain_sleeps``, ``_grain_wakes``: at zero velocity, the springs as they are — a sleeping
+# contact's spring is frozen, not re-capped); every step adds them to the live forces. Pairs
+# with an awake element are computed every step as in section 8 (sleepers carry zero velocity
+# there); a pair of two sleepers is skipped before its positions are read. A sleeper's load is
+# read only when it is in a live pair, its reference is pending or gravity turned. While walls
+# move (move_walls) nothing sleeps. Every decision is taken in a fixed order over grains and
+# pairs
 # after each step: the result does not depend on the thread count.
 
 
@@ -2486,55 +2490,66 @@ class SleepParams(NamedTuple):
     wake_force: float  # [1] x the grain's weight
 
 
+@njit(**INLINE_FLAGS)
+def _static_pair(dx, dy, r2, xi0, mu, dia, km, kgm, ktm, radius):
+    """The force on i of a touching pair at rest (dx, dy = r_j - r_i), its spring xi0 as it is
+    (capped at mu k_g m overlap, not stored): (F_x, F_y, f_t)."""
+    if mu > 0.0:
+        ax, ay, _ov, _xi, ft = _contact_cs(dx, dy, r2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True,
+                                           xi0, dia, kgm, 0.0, 0.0, 0.0, ktm, 0.0, mu, radius)
+        return ax, ay, ft
+    ax, ay, _ov = _contact(dx, dy, r2, 0.0, 0.0, dia, km, 0.0, 0.0)
+    return ax, ay, 0.0
+
+
 @njit(**JIT_FLAGS)
-def _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake, amm, amm_e, amw, amw_e):
-    """The awake grains (list) and the pairs with an awake element (each in list order):
-    (n_awake, n_mm, n_mw)."""
-    n_awake = 0
-    for g in range(asleep.shape[0]):
-        if asleep[g] == 0:
-            awake[n_awake] = g
-            n_awake += 1
-    a = 0
-    for q in range(mm.shape[0]):
-        if asleep[grain_of[mm[q, 0]]] == 0 or asleep[grain_of[mm[q, 1]]] == 0:
-            amm[a, 0] = mm[q, 0]
-            amm[a, 1] = mm[q, 1]
-            amm_e[a] = mm_e[q]
-            a += 1
-    b = 0
+def _incidence(mm, mw, n_mobile):
+    """The pairs of each mobile element, CSR: (start (n_mobile + 1,), pair ids): q < n_mm is
+    mm[q], n_mm + q is mw[q]."""
+    n_mm = mm.shape[0]
+    count = np.zeros(n_mobile + 1, dtype=np.int64)
+    for q in range(n_mm):
+        count[mm[q, 0] + 1] += 1
+        count[mm[q, 1] + 1] += 1
     for q in range(mw.shape[0]):
-        if asleep[grain_of[mw[q, 0]]] == 0:
-            amw[b, 0] = mw[q, 0]
-            amw[b, 1] = mw[q, 1]
-            amw_e[b] = mw_e[q]
-            b += 1
-    return n_awake, a, b
+        count[mw[q, 0] + 1] += 1
+    for i in range(n_mobile):
+        count[i + 1] += count[i]
+    fill = count[:-1].copy()
+    inc = np.empty(count[n_mobile], dtype=np.int64)
+    for q in range(n_mm):
+        for c in range(2):
+            i = mm[q, c]
+            inc[fill[i]] = q
+            fill[i] += 1
+    for q in range(mw.shape[0]):
+        i = mw[q, 0]
+        inc[fill[i]] = n_mm + q
+        fill[i] += 1
+    return count, inc
 
 
 @njit(**JIT_FLAGS)
-def _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p, spin, hist,
-                  plane_xi, anchor_xi, out_f, out_tau):
-    """Forces (n_mobile, 2) and spin torques (n_mobile,) on sleeping elements from sleeping
-    partners, walls, flat walls and stick plates, at zero velocity with the springs as they are
-    (section comment); 0 for awake elements."""
-    dia, dia2, km, _cn_m, _cn_w, _gs_m, _gs_w = _coefs(p)
-    radius = p.radius
-    m = p.mass
-    ktm = p.k_t * m
-    kgm = p.k_g * m
+def _grain_sleeps(g, grain_start, pos, mm, mm_e, mw, mw_e, inc_start, inc, n_mobile, planes, p,
+                  spin, hist, plane_xi, anchor_xi, elem_asleep, frozen, frozen_tau):
+    """Grain g falls asleep: its elements' frozen loads get the flat walls, the stick anchors
+    and every pair with a wall or an element already asleep, and those partners the reaction
+    (a pair of two sleepers is added once, when the second of them falls asleep)."""
+    dia = 2.0 * p.radius
+    dia2 = dia * dia
+    km = -p.k_g * p.mass
+    kgm = p.k_g * p.mass
+    ktm = p.k_t * p.mass
     mu = p.mu
-    cap_p = p.mu_p * m * p.gravity
-    stick = p.stick > 0.0
-    out_f[:, :] = 0.0
-    out_tau[:] = 0.0
-    for i in range(n_mobile):
-        if asleep[grain_of[i]] == 0:
-            continue
+    radius = p.radius
+    cap_p = p.mu_p * p.mass * p.gravity
+    n_mm = mm.shape[0]
+    for i in range(grain_start[g], grain_start[g + 1]):
+        elem_asleep[i] = 1
         fx = 0.0
         fy = 0.0
         tq = 0.0
-        if stick:
+        if p.stick > 0.0:
             fax = -ktm * anchor_xi[i, 0]
             fay = -ktm * anchor_xi[i, 1]
             mag = math.sqrt(fax * fax + fay * fay)
@@ -2556,60 +2571,96 @@ def _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p
                     fx -= ft * ny
                     fy += ft * nx
                     tq -= radius * ft
-        out_f[i, 0] = fx
-        out_f[i, 1] = fy
-        out_tau[i] = tq
-    for q in range(mm.shape[0]):
-        iu = np.uint64(mm[q, 0])
-        ju = np.uint64(mm[q, 1])
-        if asleep[grain_of[iu]] == 0 or asleep[grain_of[ju]] == 0:
-            continue
-        dx = pos[ju, 0] - pos[iu, 0]
-        dy = pos[ju, 1] - pos[iu, 1]
-        r2 = dx * dx + dy * dy
-        if r2 < dia2:
-            if mu > 0.0:
-                ax, ay, _ov, _xi, ft = _contact_cs(
-                    dx, dy, r2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, hist[mm_e[q]], dia, kgm,
-                    0.0, 0.0, 0.0, ktm, 0.0, mu, radius)
-                if spin:
-                    out_tau[iu] += radius * ft
-                    out_tau[ju] += radius * ft
+        frozen[i, 0] += fx
+        frozen[i, 1] += fy
+        frozen_tau[i] += tq
+    for i in range(grain_start[g], grain_start[g + 1]):
+        for c in range(inc_start[i], inc_start[i + 1]):
+            q = inc[c]
+            if q < n_mm:
+                a = mm[q, 0]
+                b = mm[q, 1]
+                k = mm_e[q]
             else:
-                ax, ay, _ov = _contact(dx, dy, r2, 0.0, 0.0, dia, km, 0.0, 0.0)
-            out_f[iu, 0] += ax
-            out_f[iu, 1] += ay
-            out_f[ju, 0] -= ax
-            out_f[ju, 1] -= ay
-    for q in range(mw.shape[0]):
-        iu = np.uint64(mw[q, 0])
-        ju = np.uint64(mw[q, 1])
-        if asleep[grain_of[iu]] == 0:
-            continue
-        dx = pos[ju, 0] - pos[iu, 0]
-        dy = pos[ju, 1] - pos[iu, 1]
-        r2 = dx * dx + dy * dy
-        if r2 < dia2:
-            if mu > 0.0:
-                ax, ay, _ov, _xi, ft = _contact_cs(
-                    dx, dy, r2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, hist[mw_e[q]], dia, kgm,
-                    0.0, 0.0, 0.0, ktm, 0.0, mu, radius)
+                a = mw[q - n_mm, 0]
+                b = mw[q - n_mm, 1]
+                k = mw_e[q - n_mm]
+            j = b if a == i else a
+            wall = j >= n_mobile
+            if not wall and elem_asleep[j] == 0:
+                continue
+            if not wall and j >= grain_start[g] and j < grain_start[g + 1]:
+                continue
+            dx = pos[b, 0] - pos[a, 0]
+            dy = pos[b, 1] - pos[a, 1]
+            r2 = dx * dx + dy * dy
+            if r2 < dia2:
+                ax, ay, ft = _static_pair(dx, dy, r2, hist[k], mu, dia, km, kgm, ktm, radius)
+                frozen[a, 0] += ax
+                frozen[a, 1] += ay
+                if not wall:
+                    frozen[b, 0] -= ax
+                    frozen[b, 1] -= ay
                 if spin:
-                    out_tau[iu] += radius * ft
-            else:
-                ax, ay, _ov = _contact(dx, dy, r2, 0.0, 0.0, dia, km, 0.0, 0.0)
-            out_f[iu, 0] += ax
-            out_f[iu, 1] += ay
+                    frozen_tau[a] += radius * ft
+                    if not wall:
+                        frozen_tau[b] += radius * ft
 
 
 @njit(**JIT_FLAGS)
-def _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_e, n_mw,
-                  n_mobile, planes, p, gx, gy, spin, dt, wake_speed, hist, plane_xi, anchor_xi,
-                  frozen, frozen_tau, touched, force, tau):
+def _grain_wakes(g, grain_start, pos, mm, mm_e, mw, mw_e, inc_start, inc, n_mobile, p, spin,
+                 hist, elem_asleep, frozen, frozen_tau):
+    """Grain g wakes: the reactions of its pairs leave its sleeping partners' frozen loads, and
+    its own frozen loads are cleared."""
+    dia = 2.0 * p.radius
+    dia2 = dia * dia
+    km = -p.k_g * p.mass
+    kgm = p.k_g * p.mass
+    ktm = p.k_t * p.mass
+    mu = p.mu
+    radius = p.radius
+    n_mm = mm.shape[0]
+    for i in range(grain_start[g], grain_start[g + 1]):
+        for c in range(inc_start[i], inc_start[i + 1]):
+            q = inc[c]
+            if q >= n_mm:
+                continue  # a wall holds no frozen load
+            a = mm[q, 0]
+            b = mm[q, 1]
+            j = b if a == i else a
+            if elem_asleep[j] == 0:
+                continue
+            dx = pos[b, 0] - pos[a, 0]
+            dy = pos[b, 1] - pos[a, 1]
+            r2 = dx * dx + dy * dy
+            if r2 < dia2:
+                ax, ay, ft = _static_pair(dx, dy, r2, hist[mm_e[q]], mu, dia, km, kgm, ktm,
+                                          radius)
+                if j == a:
+                    frozen[a, 0] -= ax
+                    frozen[a, 1] -= ay
+                else:
+                    frozen[b, 0] += ax
+                    frozen[b, 1] += ay
+                if spin:
+                    frozen_tau[j] -= radius * ft
+    for i in range(grain_start[g], grain_start[g + 1]):
+        elem_asleep[i] = 0
+        frozen[i, 0] = 0.0
+        frozen[i, 1] = 0.0
+        frozen_tau[i] = 0.0
+
+
+@njit(**JIT_FLAGS)
+def _sleep_forces(pos, vel, omega, grain_of, elem_asleep, mm, mm_e, mw, mw_e, n_mobile, planes,
+                  p, gx, gy, spin, dt, wake_speed, hist, plane_xi, anchor_xi, frozen, frozen_tau,
+                  touched, live, force, tau):
     """One step's element forces with sleepers (section comment): awake elements as in
     ``_friction_forces`` (dynamics: slip h v_t, h = dt); sleeping ones gravity plus their frozen
-    loads; the pairs with an awake element live. touched[g] = 1 for a sleeping grain an awake
-    element faster than wake_speed touches. Returns the largest overlap of the live forces."""
+    loads; the pairs with an awake element live (a pair of two sleepers is skipped before its
+    positions are read). For a sleeping grain in a live pair live[g] = 1, and touched[g] = 1
+    if an awake element faster than wake_speed touches it. Returns the largest overlap of the
+    live forces."""
     dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
     radius = p.radius
     m = p.mass
@@ -2624,7 +2675,7 @@ def _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_
     fgx = m * gx
     fgy = m * gy
     for i in range(n_mobile):
-        if asleep[grain_of[i]] != 0:
+        if elem_asleep[i] != 0:
             force[i, 0] = fgx + frozen[i, 0]
             force[i, 1] = fgy + frozen[i, 1]
             tau[i] = frozen_tau[i]
@@ -2682,22 +2733,30 @@ def _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_
     gm_w = p.gamma * m
     ct_m = p.gamma_t * md_m
     ct_w = p.gamma_t * m
-    for q in range(n_mm):
-        iu = np.uint64(amm[q, 0])
-        ju = np.uint64(amm[q, 1])
-        k = amm_e[q]
+    for q in range(mm.shape[0]):
+        iu = np.uint64(mm[q, 0])
+        ju = np.uint64(mm[q, 1])
+        sa = elem_asleep[iu]
+        sb = elem_asleep[ju]
+        if sa != 0 and sb != 0:
+            continue
+        gi = grain_of[iu]
+        gj = grain_of[ju]
+        if sa != 0:
+            live[gi] = 1
+        elif sb != 0:
+            live[gj] = 1
+        k = mm_e[q]
         dx = pos[ju, 0] - pos[iu, 0]
         dy = pos[ju, 1] - pos[iu, 1]
         r2 = dx * dx + dy * dy
         if r2 < dia2:
-            gi = grain_of[iu]
-            gj = grain_of[ju]
             dvx = vel[iu, 0] - vel[ju, 0]
             dvy = vel[iu, 1] - vel[ju, 1]
-            if asleep[gi] != 0:
+            if sa != 0:
                 if vel[ju, 0] ** 2 + vel[ju, 1] ** 2 > ws2:
                     touched[gi] = 1
-            elif asleep[gj] != 0:
+            elif sb != 0:
                 if vel[iu, 0] ** 2 + vel[iu, 1] ** 2 > ws2:
                     touched[gj] = 1
             if mu > 0.0:
@@ -2718,10 +2777,12 @@ def _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_
             om_all = max(om_all, ov)
         else:
             hist[k] = 0.0
-    for q in range(n_mw):
-        iu = np.uint64(amw[q, 0])
-        ju = np.uint64(amw[q, 1])
-        k = amw_e[q]
+    for q in range(mw.shape[0]):
+        iu = np.uint64(mw[q, 0])
+        if elem_asleep[iu] != 0:
+            continue
+        ju = np.uint64(mw[q, 1])
+        k = mw_e[q]
         dx = pos[ju, 0] - pos[iu, 0]
         dy = pos[ju, 1] - pos[iu, 1]
         r2 = dx * dx + dy * dy
@@ -2818,33 +2879,37 @@ def _euler_awake(dt, awake, n_awake, grain_start, body_offset, inv_mass, inertia
 
 @njit(**JIT_FLAGS)
 def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omega, acc, alpha,
-                  mass, reach, turns, force, tau, load, mm, asleep, rest_time, sleep_load,
-                  touched, waking):
-    """The sleep decisions after a step (section comment), in grain order: returns the number of
-    grains that fell asleep or woke. load: (n_grain, 3) the step's net loads (filled here);
-    touched: from the force pass (cleared here); waking: (n_grain,) work array."""
+                  mass, reach, turns, force, tau, mm, mm_e, mw, mw_e, inc_start, inc, planes,
+                  spin, hist, plane_xi, anchor_xi, gravity_turned, asleep, rest_time, sleep_load,
+                  elem_asleep, frozen, frozen_tau, touched, live, waking):
+    """The sleep decisions after a step (section comment), in grain order, and the frozen loads
+    they change: returns the number of grains that fell asleep or woke. A sleeper's load is
+    read only when it is in a live pair, its reference is pending or gravity turned (else it
+    is what it was). touched, live: from the force pass (cleared here); waking: work array."""
     n_grain = mass.shape[0]
-    changes = 0
+    n_mobile = elem_asleep.shape[0]
+    n_mm = mm.shape[0]
     n_waking = 0
     for g in range(n_grain):
+        waking[g] = 0
+        st = asleep[g]
+        if st != 0 and live[g] == 0 and st == 1 and not gravity_turned:
+            continue
+        live[g] = 0
         fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
         for i in range(grain_start[g], grain_start[g + 1]):
             tq += tau[i]
         if not turns[g]:
             tq = 0.0
-        load[g, 0] = fx
-        load[g, 1] = fy
-        load[g, 2] = tq
         w = mass[g] * p.gravity
-        waking[g] = 0
-        if asleep[g] == 0:
+        if st == 0:
             speed = math.sqrt(com_vel[g, 0] ** 2 + com_vel[g, 1] ** 2) + abs(omega[g]) * reach[g]
             quiet = (speed < sp.speed and math.sqrt(fx * fx + fy * fy) < sp.force * w
                      and abs(tq) < sp.force * w * p.radius)
             rest_time[g] = rest_time[g] + dt if quiet else 0.0
         elif touched[g] != 0:
             waking[g] = 1
-        elif asleep[g] == 2:
+        elif st == 2:
             sleep_load[g, 0] = fx
             sleep_load[g, 1] = fy
             sleep_load[g, 2] = tq
@@ -2857,26 +2922,37 @@ def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omeg
                 waking[g] = 1
         touched[g] = 0
         n_waking += waking[g]
-    # the island: sleeping grains touching a grain that wakes (one layer)
-    dia2 = 4.0 * p.radius * p.radius
-    for q in range(mm.shape[0] if n_waking > 0 else 0):
-        gi = grain_of[mm[q, 0]]
-        gj = grain_of[mm[q, 1]]
-        if (waking[gi] == 1 and asleep[gj] != 0 and waking[gj] == 0) or (
-                waking[gj] == 1 and asleep[gi] != 0 and waking[gi] == 0):
-            dx = pos[mm[q, 1], 0] - pos[mm[q, 0], 0]
-            dy = pos[mm[q, 1], 1] - pos[mm[q, 0], 1]
-            if dx * dx + dy * dy < dia2:
-                if waking[gi] == 0:
-                    waking[gi] = 2
-                else:
-                    waking[gj] = 2
+    changes = 0
+    if n_waking > 0:
+        # the island: sleeping grains touching a grain that wakes (one layer)
+        dia2 = 4.0 * p.radius * p.radius
+        for g in range(n_grain):
+            if waking[g] != 1:
+                continue
+            for i in range(grain_start[g], grain_start[g + 1]):
+                for c in range(inc_start[i], inc_start[i + 1]):
+                    q = inc[c]
+                    if q >= n_mm:
+                        continue
+                    a = mm[q, 0]
+                    b = mm[q, 1]
+                    j = b if a == i else a
+                    h = grain_of[j]
+                    if asleep[h] == 0 or waking[h] != 0:
+                        continue
+                    dx = pos[b, 0] - pos[a, 0]
+                    dy = pos[b, 1] - pos[a, 1]
+                    if dx * dx + dy * dy < dia2:
+                        waking[h] = 2
+        for g in range(n_grain):
+            if waking[g] != 0:
+                _grain_wakes(g, grain_start, pos, mm, mm_e, mw, mw_e, inc_start, inc, n_mobile,
+                             p, spin, hist, elem_asleep, frozen, frozen_tau)
+                asleep[g] = 0
+                rest_time[g] = 0.0
+                changes += 1
     for g in range(n_grain):
-        if waking[g] != 0:
-            asleep[g] = 0
-            rest_time[g] = 0.0
-            changes += 1
-        elif asleep[g] == 0 and rest_time[g] >= sp.hold:
+        if asleep[g] == 0 and waking[g] == 0 and rest_time[g] >= sp.hold:
             asleep[g] = 2
             com_vel[g, 0] = 0.0
             com_vel[g, 1] = 0.0
@@ -2887,8 +2963,22 @@ def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omeg
             for i in range(grain_start[g], grain_start[g + 1]):
                 vel[i, 0] = 0.0
                 vel[i, 1] = 0.0
+            _grain_sleeps(g, grain_start, pos, mm, mm_e, mw, mw_e, inc_start, inc, n_mobile,
+                          planes, p, spin, hist, plane_xi, anchor_xi, elem_asleep, frozen,
+                          frozen_tau)
             changes += 1
     return changes
+
+
+@njit(**JIT_FLAGS)
+def _awake_list(asleep, awake):
+    """The awake grains' indices into awake; returns their number."""
+    n = 0
+    for g in range(asleep.shape[0]):
+        if asleep[g] == 0:
+            awake[n] = g
+            n += 1
+    return n
 
 
 @njit(**JIT_FLAGS)
@@ -2913,6 +3003,7 @@ def advance_sleep(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc, al
     theta = gravity_angle
     inv_mass = 1.0 / mass
     mm, mm_e, mw, mw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
+    inc_start, inc = _incidence(mm, mw, n_mobile)
     rolling = p.rolling > 0.0
     spin = rolling or mass.shape[0] < n_mobile
     reach = np.zeros(n_grain)
@@ -2926,28 +3017,28 @@ def advance_sleep(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc, al
         for g in range(n_grain):
             asleep[g] = 0
             rest_time[g] = 0.0
-    awake = np.empty(n_grain, dtype=np.int64)
-    amm = np.empty_like(mm)
-    amm_e = np.empty_like(mm_e)
-    amw = np.empty_like(mw)
-    amw_e = np.empty_like(mw_e)
+    elem_asleep = np.zeros(n_mobile, dtype=np.int64)
     frozen = np.zeros((n_mobile, 2))
     frozen_tau = np.zeros(n_mobile)
+    for g in range(n_grain):  # the frozen loads of the sleepers, pair by pair as they fell
+        if asleep[g] != 0:
+            _grain_sleeps(g, grain_start, pos, mm, mm_e, mw, mw_e, inc_start, inc, n_mobile,
+                          planes, p, spin, hist, plane_xi, anchor_xi, elem_asleep, frozen,
+                          frozen_tau)
+    awake = np.empty(n_grain, dtype=np.int64)
+    n_awake = _awake_list(asleep, awake)
     touched = np.zeros(n_grain, dtype=np.int64)
+    live = np.zeros(n_grain, dtype=np.int64)
     waking = np.zeros(n_grain, dtype=np.int64)
-    load = np.zeros((n_grain, 3))
-    n_awake, n_mm, n_mw = _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake, amm, amm_e,
-                                      amw, amw_e)
-    _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p, spin, hist,
-                  plane_xi, anchor_xi, frozen, frozen_tau)
     ovl[:] = 0.0
     om = 0.0
     for step in range(n_steps):
         gx = p.gravity * math.sin(theta)
         gy = -p.gravity * math.cos(theta)
-        om_step = _sleep_forces(pos, vel, omega, grain_of, asleep, amm, amm_e, n_mm, amw, amw_e,
-                                n_mw, n_mobile, planes, p, gx, gy, spin, dt, sp.wake_speed, hist,
-                                plane_xi, anchor_xi, frozen, frozen_tau, touched, force, tau)
+        om_step = _sleep_forces(pos, vel, omega, grain_of, elem_asleep, mm, mm_e, mw, mw_e,
+                                n_mobile, planes, p, gx, gy, spin, dt, sp.wake_speed, hist,
+                                plane_xi, anchor_xi, frozen, frozen_tau, touched, live, force,
+                                tau)
         n_bad, n_far = _euler_awake(dt, awake, n_awake, grain_start, body_offset, inv_mass,
                                     inertia, force, tau, pos, vel, com, angle, com_vel, omega,
                                     acc, alpha, pos_ref, limit2, rolling)
@@ -2956,14 +3047,16 @@ def advance_sleep(pos, vel, force, tau, ovl, com, angle, com_vel, omega, acc, al
             n_bad += w_bad
             n_far += w_far
         else:
+            # gravity that turns changes every sleeper's load: read them all (a first step
+            # reads them all too: the loads of a call's start)
+            turned = gravity_rate != 0.0 or step == 0
             changes = _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel,
-                                    omega, acc, alpha, mass, reach, turns, force, tau, load, mm,
-                                    asleep, rest_time, sleep_load, touched, waking)
+                                    omega, acc, alpha, mass, reach, turns, force, tau, mm, mm_e,
+                                    mw, mw_e, inc_start, inc, planes, spin, hist, plane_xi,
+                                    anchor_xi, turned, asleep, rest_time, sleep_load,
+                                    elem_asleep, frozen, frozen_tau, touched, live, waking)
             if changes > 0:
-                n_awake, n_mm, n_mw = _sleep_sets(asleep, grain_of, mm, mm_e, mw, mw_e, awake,
-                                                  amm, amm_e, amw, amw_e)
-                _frozen_loads(pos, grain_of, asleep, mm, mm_e, mw, mw_e, n_mobile, planes, p,
-                              spin, hist, plane_xi, anchor_xi, frozen, frozen_tau)
+                n_awake = _awake_list(asleep, awake)
         theta += gravity_rate * dt
         om = max(om, om_step)
         if n_bad > 0:

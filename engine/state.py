@@ -221,7 +221,15 @@ def build_state(
         raise ValueError(
             f"build_state: {len(shapes)} shapes, {coms.shape[0]} centres, {angles.shape[0]} angles"
         )
-    sizes = np.array([s.n_elements for s in shapes], dtype=np.int64)
+    # (size, mass, inertia) once per distinct shape object: a drop builds its state again for
+    # every grain it releases (the per-grain sums were 40 % of a 705-element drop's CPU time)
+    props: dict[int, tuple[int, float, float]] = {}
+    for sh in shapes:
+        if id(sh) not in props:
+            props[id(sh)] = (sh.n_elements, sh.mass(element_mass),
+                             sh.inertia(element_mass, radius))
+    per_grain = [props[id(sh)] for sh in shapes]
+    sizes = np.array([t[0] for t in per_grain], dtype=np.int64)
     grain_start = np.zeros(len(shapes) + 1, dtype=np.int64)
     np.cumsum(sizes, out=grain_start[1:])
     n_mobile = int(grain_start[-1])
@@ -247,8 +255,8 @@ def build_state(
         omega=np.zeros(n_grain),
         acc=np.zeros((n_grain, 2)),
         alpha=np.zeros(n_grain),
-        mass=np.array([sh.mass(element_mass) for sh in shapes], dtype=np.float64),
-        inertia=np.array([sh.inertia(element_mass, radius) for sh in shapes], dtype=np.float64),
+        mass=np.array([t[1] for t in per_grain], dtype=np.float64),
+        inertia=np.array([t[2] for t in per_grain], dtype=np.float64),
         wall_id=np.asarray(wall_id, dtype=np.int64),
         planes=np.zeros((0, 3)) if planes is None else planes,
     )

@@ -59,7 +59,7 @@ from numpy.typing import NDArray
 
 from .detection import Detectors, DetectorSettings
 from .errors import ParameterError
-from .minimization import MinimizeResult, MinimizeSettings, minimize
+from .minimization import MinimizeResult, MinimizeSettings, check_method, minimize
 from .params import ContactParams, RunParams, check_choices, check_positive, param
 from .params import field_meta as _meta
 from .preparation import Packing, PrepareSettings
@@ -119,8 +119,15 @@ AQS_FRICTION = ("'steps' or 'ramp' with plate_friction = 'coulomb': the regulari
                 "'stick' is static plate friction that 'aqs' honours)")
 
 
-def check_quasi_static(settings: TiltSettings, contact: ContactParams) -> None:
-    """Refuse an 'aqs' tilt of a model whose statics the minimiser does not represent.
+TILT_SLEEP = ("false with the tilt's dynamic modes ('steps', 'ramp'): a sleeping pile sees a "
+              "turning gravity only once its load changed by wake_force weights")
+
+
+def check_quasi_static(settings: TiltSettings, contact: ContactParams,
+                       run: RunParams | None = None) -> None:
+    """Refuse an 'aqs' tilt of a model whose statics the minimiser does not represent, an
+    'lbfgs' minimiser with static friction (``minimization.check_method``), and sleeping grains
+    in a dynamic tilt (``run``, when given).
 
     Viscous plate drag and the contact damping vanish at rest, so the minima of the elastic and
     gravitational energy are the model's static equilibria; static friction (mu > 0, 'stick'
@@ -131,10 +138,14 @@ def check_quasi_static(settings: TiltSettings, contact: ContactParams) -> None:
     exactly the viscous angles): refused.
 
     Raises:
-        ParameterError: naming TiltSettings.mode.
+        ParameterError: naming TiltSettings.mode, MinimizeSettings.method or RunParams.sleep.
     """
     if settings.mode == "aqs" and contact.plate_friction == "coulomb":
         raise ParameterError("TiltSettings", "mode", settings.mode, AQS_FRICTION)
+    if settings.mode == "aqs":
+        check_method(settings.minimize, contact)
+    if run is not None and run.sleep and settings.mode != "aqs":
+        raise ParameterError("RunParams", "sleep", run.sleep, TILT_SLEEP)
 
 
 @dataclass(frozen=True, eq=False)
@@ -370,7 +381,7 @@ def tilt_run(
     contact = contact or ContactParams()
     run = run or RunParams()
     settings = settings or TiltSettings()
-    check_quasi_static(settings, contact)
+    check_quasi_static(settings, contact, run)
     state = packing.state.copy()
     state.gravity_angle = 0.0
     sim = Simulation(state, contact, run)

@@ -238,9 +238,11 @@ def check_spec(o: CaseSpec) -> None:
         raise KeyRefused(f"model.{e.name}", e.allowed_text) from e
     if isinstance(o.settings, engine.TiltSettings):
         try:
-            engine.check_quasi_static(o.settings, o.contact)
+            engine.check_quasi_static(o.settings, o.contact, o.run)
         except engine.ParameterError as e:
-            raise KeyRefused("protocol.mode", e.allowed_text) from e
+            key = {"MinimizeSettings": "protocol.minimize.method",
+                   "RunParams": f"model.{e.name}"}.get(e.owner, "protocol.mode")
+            raise KeyRefused(key, e.allowed_text) from e
     r = o.contact.radius
     inner = o.box.right_x
     if 4.0 * r > inner:  # not even one element fits between the lined walls: the radius
