@@ -53,9 +53,9 @@ def tilt_settings(variant: str) -> Any:
 
     if variant == "fire_all":
         return TiltSettings(mode="aqs", detector=DetectorSettings(record_all=True))
-    method = "lbfgs" if variant == "lbfgs" else "fire"
     return TiltSettings(mode="aqs", detector=DetectorSettings(record_all=False),
-                        minimize=MinimizeSettings(method=method))
+                        minimize=MinimizeSettings(method="lbfgs" if variant == "lbfgs"
+                                                  else "fire"))
 
 
 def warm_up(variants: tuple[str, ...]) -> None:

@@ -2740,12 +2740,10 @@ def _sleep_forces(pos, vel, omega, grain_of, elem_asleep, mm, mm_e, mw, mw_e, n_
         sb = elem_asleep[ju]
         if sa != 0 and sb != 0:
             continue
-        gi = grain_of[iu]
-        gj = grain_of[ju]
         if sa != 0:
-            live[gi] = 1
+            live[grain_of[iu]] = 1
         elif sb != 0:
-            live[gj] = 1
+            live[grain_of[ju]] = 1
         k = mm_e[q]
         dx = pos[ju, 0] - pos[iu, 0]
         dy = pos[ju, 1] - pos[iu, 1]
@@ -2755,12 +2753,12 @@ def _sleep_forces(pos, vel, omega, grain_of, elem_asleep, mm, mm_e, mw, mw_e, n_
             dvy = vel[iu, 1] - vel[ju, 1]
             if sa != 0:
                 if vel[ju, 0] ** 2 + vel[ju, 1] ** 2 > ws2:
-                    touched[gi] = 1
+                    touched[grain_of[iu]] = 1
             elif sb != 0:
                 if vel[iu, 0] ** 2 + vel[iu, 1] ** 2 > ws2:
-                    touched[gj] = 1
+                    touched[grain_of[ju]] = 1
             if mu > 0.0:
-                wsum = omega[gi] + omega[gj] if spin else 0.0
+                wsum = omega[grain_of[iu]] + omega[grain_of[ju]] if spin else 0.0
                 ax, ay, ov, xi, ft = _contact_cs(
                     dx, dy, r2, dvx, dvy, wsum, 0.0, 0.0, 0.0, dt, True, hist[k], dia, kgm,
                     gm_m, cn_m, gs_m, ktm, ct_m, mu, radius)
@@ -2896,12 +2894,21 @@ def _sleep_update(sp, p, dt, grain_start, grain_of, pos, vel, com, com_vel, omeg
         if st != 0 and live[g] == 0 and st == 1 and not gravity_turned:
             continue
         live[g] = 0
+        s0 = grain_start[g]
+        w = mass[g] * p.gravity
+        if st == 0 and not turns[g]:  # a single element: its force is the grain's
+            v2 = com_vel[g, 0] ** 2 + com_vel[g, 1] ** 2
+            f2 = force[s0, 0] ** 2 + force[s0, 1] ** 2
+            fw = sp.force * w
+            quiet = v2 < sp.speed * sp.speed and f2 < fw * fw
+            rest_time[g] = rest_time[g] + dt if quiet else 0.0
+            touched[g] = 0
+            continue
         fx, fy, tq = _grain_load(g, grain_start, pos, com, force)
-        for i in range(grain_start[g], grain_start[g + 1]):
+        for i in range(s0, grain_start[g + 1]):
             tq += tau[i]
         if not turns[g]:
             tq = 0.0
-        w = mass[g] * p.gravity
         if st == 0:
             speed = math.sqrt(com_vel[g, 0] ** 2 + com_vel[g, 1] ** 2) + abs(omega[g]) * reach[g]
             quiet = (speed < sp.speed and math.sqrt(fx * fx + fy * fy) < sp.force * w

@@ -221,19 +221,30 @@ def build_state(
         raise ValueError(
             f"build_state: {len(shapes)} shapes, {coms.shape[0]} centres, {angles.shape[0]} angles"
         )
-    # (size, mass, inertia) once per distinct shape object: a drop builds its state again for
-    # every grain it releases (the per-grain sums were 40 % of a 705-element drop's CPU time)
-    props: dict[int, tuple[int, float, float]] = {}
-    for sh in shapes:
-        if id(sh) not in props:
-            props[id(sh)] = (sh.n_elements, sh.mass(element_mass),
-                             sh.inertia(element_mass, radius))
-    per_grain = [props[id(sh)] for sh in shapes]
-    sizes = np.array([t[0] for t in per_grain], dtype=np.int64)
+    # (size, mass, inertia) once per distinct shape object, and arrays filled at once when every
+    # grain is the same object: a drop builds its state again for every grain it releases (the
+    # per-grain Python work was 40 % of a 705-element drop's CPU time)
+    n_grain = len(shapes)
+    if shapes and all(sh is shapes[0] for sh in shapes):
+        one = shapes[0]
+        sizes = np.full(n_grain, one.n_elements, dtype=np.int64)
+        masses = np.full(n_grain, one.mass(element_mass))
+        inertias = np.full(n_grain, one.inertia(element_mass, radius))
+        body = np.tile(one.offsets, (n_grain, 1))
+    else:
+        props: dict[int, tuple[int, float, float]] = {}
+        for sh in shapes:
+            if id(sh) not in props:
+                props[id(sh)] = (sh.n_elements, sh.mass(element_mass),
+                                 sh.inertia(element_mass, radius))
+        per_grain = [props[id(sh)] for sh in shapes]
+        sizes = np.array([t[0] for t in per_grain], dtype=np.int64)
+        masses = np.array([t[1] for t in per_grain], dtype=np.float64)
+        inertias = np.array([t[2] for t in per_grain], dtype=np.float64)
+        body = np.concatenate([s.offsets for s in shapes]) if shapes else np.zeros((0, 2))
     grain_start = np.zeros(len(shapes) + 1, dtype=np.int64)
     np.cumsum(sizes, out=grain_start[1:])
     n_mobile = int(grain_start[-1])
-    body = np.concatenate([s.offsets for s in shapes]) if shapes else np.zeros((0, 2))
     gidx = np.repeat(np.arange(len(shapes), dtype=np.int64), sizes)
     c, s = np.cos(angles)[gidx], np.sin(angles)[gidx]
     world = np.stack([c * body[:, 0] - s * body[:, 1], s * body[:, 0] + c * body[:, 1]], axis=1)
@@ -242,7 +253,6 @@ def build_state(
     pos = np.concatenate([mobile, wall_pos])
     n_elem = pos.shape[0]
     grain_of = np.concatenate([gidx, -np.ones(n_elem - n_mobile, dtype=np.int64)])
-    n_grain = len(shapes)
     return State(
         pos=pos,
         vel=np.zeros((n_elem, 2)),
@@ -255,8 +265,8 @@ def build_state(
         omega=np.zeros(n_grain),
         acc=np.zeros((n_grain, 2)),
         alpha=np.zeros(n_grain),
-        mass=np.array([t[1] for t in per_grain], dtype=np.float64),
-        inertia=np.array([t[2] for t in per_grain], dtype=np.float64),
+        mass=masses,
+        inertia=inertias,
         wall_id=np.asarray(wall_id, dtype=np.int64),
         planes=np.zeros((0, 3)) if planes is None else planes,
     )
