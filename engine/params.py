@@ -287,9 +287,9 @@ class RunParams:
     sleep: bool = param(False, "1", "grains at rest sleep")
     sleep_speed: float = param(1e-4, "length/time", "sleep: largest element speed")
     sleep_force: float = param(0.01, "1", "sleep: largest net force / weight")
-    sleep_hold: float = param(10.0, "time", "sleep: time the thresholds must hold")
+    sleep_hold: float = param(3.0, "time", "sleep: time the thresholds must hold")
     wake_speed: float = param(2e-3, "length/time", "wake: speed of a touching element")
-    wake_force: float = param(1.0, "1", "wake: change of the net load / weight")
+    wake_force: float = param(3.0, "1", "wake: change of the net load / weight")
 
     def __post_init__(self) -> None:
         own = "RunParams"
