@@ -11,7 +11,18 @@ import argparse
 from types import ModuleType
 from typing import Any
 
-from . import accuracy, engine, estimate, minimizer, prepare, skips, stability, study, theta
+from . import (
+    accuracy,
+    engine,
+    estimate,
+    minimizer,
+    prepare,
+    skips,
+    sleep,
+    stability,
+    study,
+    theta,
+)
 
 COMMANDS: dict[str, ModuleType] = {
     "engine": engine,
@@ -22,6 +33,7 @@ COMMANDS: dict[str, ModuleType] = {
     "study": study,
     "theta": theta,
     "minimizer": minimizer,
+    "sleep": sleep,
     "estimate": estimate,
 }
 

@@ -42,6 +42,11 @@ Contents (each part opens with a banner comment ``# ---- N. title``):
   5. Entry points of the dynamics: advance, compute_forces, grain_loads, energies.
   6. Overdamped dynamics: the conjugate-gradient velocity solve and advance_overdamped.
   7. Energy minimisation (FIRE): FireParams, _fire_loads, _fire_place, minimize_fire.
+  8. Static friction (Cundall-Strack springs): upper_pairs, the history's list alignment,
+     _friction_forces, advance_friction, compute_forces_friction.
+  9. Energy minimisation (L-BFGS, frictionless): LbfgsParams, _lb_loads, minimize_lbfgs.
+  10. Sleeping grains: SleepParams, _grain_sleeps / _grain_wakes (frozen loads), _sleep_forces,
+     _sleep_update, advance_sleep.
 Serial/prange twins (_pair_forces, _gather, _euler_all and their ``_parallel`` versions) have the
 same body up to ``range``/``prange`` (tests/engine/test_kernel_twins.py keeps them so).
 """

@@ -1,4 +1,5 @@
-"""FIRE energy minimisation (engine.minimization) against static equilibria of SPEC §1.
+"""Energy minimisation (engine.minimization: FIRE, and L-BFGS over the same coordinates)
+against static equilibria of SPEC §1.
 
 At a minimum of U = elastic + gravitational energy every grain is in force balance. The
 minimiser stops when every grain's |F| <= tol M g (torque: tol M g r_g), so its answer differs
@@ -23,20 +24,35 @@ import pytest
 from scenes import DIA, DIMER, MONOMER, R_G, TRIMER, grains, upright_column
 from scipy.optimize import fsolve
 
-from engine import ContactParams, MinimizeSettings, RunParams, Simulation, minimize
+from engine import (
+    Box,
+    ContactParams,
+    MinimizeSettings,
+    ParameterError,
+    PrepareSettings,
+    RunParams,
+    Simulation,
+    linear_nmer,
+    minimize,
+    prepare,
+)
 
 CONTACT = ContactParams()
 UNIT = CONTACT.gravity / CONTACT.k_g  # overlap under one element's weight [length]
 TOL = MinimizeSettings().tolerance
 
 
+METHODS = ["fire", "lbfgs"]
+
+
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("newton3", [True, False], ids=["half", "full"])
 @pytest.mark.parametrize("floor", ["plane", "element"])
-def test_minimised_monomer_column_has_the_static_overlaps(floor, newton3):
+def test_minimised_monomer_column_has_the_static_overlaps(floor, newton3, method):
     n = 8
     st = upright_column([MONOMER] * n, floor)
     sim = Simulation(st, CONTACT, RunParams(newton3=newton3))
-    res = minimize(sim)
+    res = minimize(sim, MinimizeSettings(method=method))
     assert res.converged and res.status == "converged"
     assert res.residual_force <= TOL
     y = st.pos[:n, 1]
@@ -92,9 +108,10 @@ def _pocket_equilibrium(s: float, theta: float) -> np.ndarray:
     return x
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("s", [0.48, 0.64, 0.8])
 @pytest.mark.parametrize("tilt_fraction", [0.0, 0.8])
-def test_minimised_floor_pocket_equilibrium(s, tilt_fraction):
+def test_minimised_floor_pocket_equilibrium(s, tilt_fraction, method):
     """A monomer in the pocket of two immobile elements s apart, at tilt 0 and 0.8 of the
     escape angle b = asin(s / 4 r_g): the minimum is the exact force balance."""
     b = math.asin(s / (4.0 * R_G))
@@ -102,12 +119,46 @@ def test_minimised_floor_pocket_equilibrium(s, tilt_fraction):
     start = [0.0, math.sqrt(DIA**2 - 0.25 * s * s)]  # touching both, no overlap
     st = grains([MONOMER], [start], walls=[[-0.5 * s, 0.0], [0.5 * s, 0.0]])
     st.gravity_angle = theta
-    res = minimize(Simulation(st, CONTACT))
+    res = minimize(Simulation(st, CONTACT), MinimizeSettings(method=method))
     assert res.converged
     exact = _pocket_equilibrium(s, theta)
     bound = TOL * CONTACT.gravity / (CONTACT.k_g * min(math.sin(b) ** 2, math.cos(b) ** 2))
     assert float(np.hypot(*(st.pos[0] - exact))) <= bound
     assert float(np.hypot(*(np.array(start) - exact))) > 100 * bound  # not vacuous
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_lbfgs_and_fire_find_the_same_minimum_of_a_tilted_pile(n):
+    """A lattice pile (60 elements) tilted 10°: both minimisers stop within the tolerance of
+    the same minimum. Each is within tol x r_g of it along the softest modes a stable pile has
+    (held by gravity alone, stiffness ~ M g / r_g; minimization module docstring), so they
+    differ by at most 2 tol r_g; L-BFGS takes fewer force evaluations (not vacuous: the start
+    misses the minimum by far more)."""
+    pk = prepare(Box(8.0, 12.0), linear_nmer(n, DIA), settings=PrepareSettings(
+        method="lattice", n_elements=60), seed=2)
+    out = {}
+    for method in METHODS:
+        st = pk.state.copy()
+        st.gravity_angle = math.radians(10.0)
+        res = minimize(Simulation(st, CONTACT), MinimizeSettings(method=method))
+        assert res.converged
+        out[method] = (st, res)
+    a, b = out["fire"][0], out["lbfgs"][0]
+    bound = 2.0 * TOL * R_G
+    assert float(np.max(np.hypot(*(a.pos - b.pos).T))) <= bound
+    assert float(np.max(np.hypot(*(a.pos - pk.state.pos).T))) > 10 * bound
+    assert out["lbfgs"][1].force_evaluations < out["fire"][1].force_evaluations
+
+
+@pytest.mark.parametrize("kw", [{"mu": 0.3}, {"plate_friction": "stick", "mu_p": 0.2}])
+def test_lbfgs_refuses_static_friction_naming_the_method(kw):
+    """Its line search evaluates trial points it does not keep; every frictional evaluation
+    commits the springs' slips (kernels section 8)."""
+    st = upright_column([MONOMER] * 3, "plane")
+    with pytest.raises(ParameterError) as e:
+        minimize(Simulation(st, ContactParams(**kw)), MinimizeSettings(method="lbfgs"))
+    assert (e.value.owner, e.value.name, e.value.value) == ("MinimizeSettings", "method",
+                                                            "lbfgs")
 
 
 def test_a_minimisation_that_cannot_converge_says_so():

@@ -71,13 +71,13 @@ def _crystal_and_a_falling_grain(mu: float = 0.0) -> tuple[object, ContactParams
 
 @pytest.mark.parametrize("mu", [0.0, 0.3])
 def test_a_falling_grain_wakes_the_sleeping_pile_and_follows_the_awake_run(mu):
-    """The crystal falls asleep while the grain falls (hold 10 of ~300 time units of fall); the
+    """The crystal falls asleep while the grain falls (hold 3 of ~300 time units of fall); the
     impact (8e-3, faster than wake_speed) wakes the grain it hits, its island and, by their
     load changes, the grains below. The falling grain's trajectory then follows the run with
-    every grain awake within 5e-4 [length] (0.13 % of r_g): the frozen grains differ from the
-    awake run's by the elastic give of a load below wake_force = 1 weight, M g / k_g m
-    = 1.25e-4 per contact; the bound allows four such contacts (seen: 4.7e-5 for the grain,
-    9.4e-5 for the pile)."""
+    every grain awake within 7.5e-4 [length] (0.2 % of r_g): the frozen grains differ from the
+    awake run's by the elastic give of a load change below wake_force = 3 weights,
+    3 M g / k_g m = 3.75e-4 per contact; the bound allows two such contacts (seen: 9e-5 for
+    the grain, 1.3e-4 for the pile)."""
     state, contact = _crystal_and_a_falling_grain(mu)
     awake = state.copy()
     asleep = state.copy()
@@ -97,9 +97,9 @@ def test_a_falling_grain_wakes_the_sleeping_pile_and_follows_the_awake_run(mu):
     assert saw_asleep, "the pile never slept while the grain fell"
     assert saw_woken, "the impact woke no grain of the pile"
     assert awake.com[falling, 1] < state.com[falling, 1] - 2.5  # it did land
-    assert largest < 5e-4
+    assert largest < 7.5e-4
     # the pile as a whole: every grain within the same bound
-    assert float(np.max(np.hypot(*(awake.com - asleep.com).T))) < 5e-4
+    assert float(np.max(np.hypot(*(awake.com - asleep.com).T))) < 7.5e-4
 
 
 def test_a_pile_asleep_wakes_when_gravity_turns_beyond_wake_force():

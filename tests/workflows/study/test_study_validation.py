@@ -331,3 +331,17 @@ def test_aqs_with_coulomb_plates_is_refused_before_any_work():
         """s.toml: protocol.mode = "aqs" — allowed: 'steps' or 'ramp' with plate_friction""")
     steps = loads_study(text.replace('mode = "aqs"', 'mode = "steps"'), file="s.toml")
     assert steps.cases[0].spec.contact.plate_friction == "coulomb"
+
+
+def test_lbfgs_with_static_friction_is_refused_naming_the_minimiser():
+    text = BASE.replace('mode = "ramp"\nrate = 0.2', 'mode = "aqs"') + (
+        '[protocol.minimize]\nmethod = "lbfgs"\n[model]\nmu = 0.3\n')
+    assert one(text).startswith(
+        """s.toml: protocol.minimize.method = "lbfgs" — allowed: 'fire' with static friction""")
+    fire = loads_study(text.replace('"lbfgs"', '"fire"'), file="s.toml")
+    assert fire.cases[0].spec.settings.minimize.method == "fire"
+
+
+def test_sleeping_grains_in_a_dynamic_tilt_are_refused_naming_the_key():
+    text = BASE + '[model]\nsleep = true\n'
+    assert one(text).startswith("s.toml: model.sleep = true — allowed: false with the tilt's")
