@@ -103,6 +103,10 @@ ADDED_SINCE = (  # parameters added after 441300c, as payload paths
     "settings.detector.surface_displacement", "settings.detector.surface_length",
     "settings.detector.wall_margin", "settings.detector.record_all",
     "contact.mu", "contact.k_t_ratio", "contact.gamma_t", "contact.rolling",
+    # issue 21: sleeping grains (off by default) and the collapse's switch
+    *(f"{where}.{key}" for where in ("run", "model_run") for key in (
+        "sleep", "sleep_speed", "sleep_force", "sleep_hold", "wake_speed", "wake_force")),
+    "prepare.prep_sleep", "settings.rest.prep_sleep", "settings.sleep",
 )
 
 
