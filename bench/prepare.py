@@ -63,9 +63,14 @@ SCHEMES: dict[str, tuple[PrepIntegrator, float]] = {
     "euler_0.45": ("euler", 0.45),  # dt 0.0401
     "verlet_0.76": ("verlet", 0.76),  # dt 0.0398
     "euler_0.45_sleep": ("euler", 0.45),  # the same with sleeping grains (kernels section 10)
+    "euler_0.45_sleep_gentle": ("euler", 0.45),  # sleeping, woken by a weight, held 10
 }
-# schemes whose drop puts grains at rest to sleep (PrepareSettings.prep_sleep)
-SLEEPING = ("euler_0.45_sleep",)
+# schemes whose drop puts grains at rest to sleep (PrepareSettings.prep_sleep), with the
+# RunParams sleep thresholds they change from the defaults
+SLEEPING: dict[str, dict[str, float]] = {
+    "euler_0.45_sleep": {},
+    "euler_0.45_sleep_gentle": {"wake_force": 1.0, "sleep_hold": 10.0},
+}
 TILTS = ("steps", "aqs")
 DEFAULT_SCHEMES = (REFERENCE, "verlet_0.38", "euler_0.45")
 METRICS = ("p_d", "p_d_bulk", "psi6", "theta_s")
@@ -102,12 +107,13 @@ def run_pile(n: int, seed: int, scheme: str, tilt_mode: str = "steps",
     integrator, fraction = SCHEMES[scheme]
     contact = ContactParams()
     model = RunParams()
+    prep_model = RunParams(**SLEEPING.get(scheme, {}))  # type: ignore[arg-type]
     settings = PrepareSettings(method="drop", n_elements=N_ELEMENTS, prep_integrator=integrator,
                                prep_dt_fraction=fraction, prep_sleep=scheme in SLEEPING,
                                feed=feed)  # type: ignore[arg-type]
     with cpu_timer() as t_prep:
         pk = prepare(Box(width=BOX[0], height=BOX[1]), linear_nmer(n, 2.0 * contact.radius),
-                     contact, model, settings, seed=seed)
+                     contact, prep_model, settings, seed=seed)
     values, _meta = structure_variables(pk, contact.radius)
     with cpu_timer() as t_tilt:
         tilt_settings = (TiltSettings(mode="steps", step=0.5, detector=reference_detector())
@@ -318,7 +324,7 @@ def bench_prepare(seeds: int, schemes: list[str], shapes: list[int],
                  "TiltSettings(mode='aqs') (the surface detector, Table I's tilt) for all"),
         "schemes": {s: {"prep_integrator": SCHEMES[s][0],
                         "prep_dt_fraction": None if SCHEMES[s][0] == "model" else SCHEMES[s][1],
-                        "prep_sleep": s in SLEEPING}
+                        "prep_sleep": s in SLEEPING, "sleep_thresholds": SLEEPING.get(s)}
                     for s in schemes},
         "reference": reference, "pass_rule": PASS_RULE,
         "summary": summarise(rows, schemes, shapes, reference), "piles": rows,

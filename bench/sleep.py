@@ -72,8 +72,14 @@ def summarise(piles: list[dict[str, Any]], shapes: list[int]) -> dict[str, Any]:
 
 
 def bench_sleep(seeds: int, shapes: list[int], preparations: list[str]) -> dict[str, Any]:
+    from engine import Box, CollapseSettings, PrepareSettings, collapse, linear_nmer, prepare
+
     prov = provenance()
-    one_pile(1, "lattice", 0)  # compiles both paths: no pile's CPU time holds a compile
+    # compile both paths on a small collapse: no pile's CPU time holds a compile
+    small = prepare(Box(width=30.0, height=12.0, inner_width=6.0), linear_nmer(2, DIAMETER),
+                    settings=PrepareSettings(method="lattice", n_elements=40), seed=0)
+    for sleep in (False, True):
+        collapse(small, settings=CollapseSettings(duration=50.0, windows=(), sleep=sleep))
     piles = []
     for seed in range(seeds):
         for n in shapes:
