@@ -263,26 +263,9 @@ def minimize(
             if sim.friction:
                 hist = _history_on(s, nbr_start, nbr_idx, half)
             continue
-        if status == kernels.NONFINITE:
-            raise Unstable("nonfinite", iterations,
-                           f"non-finite positions after {iterations} FIRE iterations")
-        if status == kernels.OVERLAP:
-            raise Unstable(
-                "overlap", iterations,
-                f"overlap {out[2]:.4g} beyond {sim.run_params.overlap_max_fraction:g} r_g = "
-                f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
-                "minimisation; k_g is too soft for the load",
-            )
-        if status == kernels.CONVERGED:
-            status_name = "converged"
-            break
-        if status == kernels.STUCK:
-            status_name = "stuck"
-            break
-        if until is not None and until(sim):
-            status_name = "stopped"
-            break
-        if iterations >= settings.max_iterations:
+        end = _outcome(status, sim, settings, until, iterations, out, "FIRE")
+        if end is not None:
+            status_name = end
             break
     if sim.friction:
         _history_off(s, nbr_start, nbr_idx, hist, half)
@@ -300,6 +283,36 @@ def minimize(
         rebuilds=rebuilds,
         max_overlap=float(out[2]),
     )
+
+
+def _outcome(status: int, sim: Simulation, settings: MinimizeSettings,
+             until: Callable[[Simulation], bool] | None, iterations: int,
+             out: NDArray[np.float64], name: str) -> str | None:
+    """What a minimiser kernel's status (not REBUILD) means for the driver: the status name to
+    end with, or None to go on.
+
+    Raises:
+        Unstable: non-finite positions or an overlap beyond the run's bound.
+    """
+    if status == kernels.NONFINITE:
+        raise Unstable("nonfinite", iterations,
+                       f"non-finite positions after {iterations} {name} iterations")
+    if status == kernels.OVERLAP:
+        raise Unstable(
+            "overlap", iterations,
+            f"overlap {out[2]:.4g} beyond {sim.run_params.overlap_max_fraction:g} r_g = "
+            f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
+            "minimisation; k_g is too soft for the load",
+        )
+    if status == kernels.CONVERGED:
+        return "converged"
+    if status == kernels.STUCK:
+        return "stuck"
+    if until is not None and until(sim):
+        return "stopped"
+    if iterations >= settings.max_iterations:
+        return "max_iterations"
+    return None
 
 
 def _minimize_lbfgs(
@@ -344,26 +357,9 @@ def _minimize_lbfgs(
             pos_ref[...] = s.pos
             nbr_start, nbr_idx = sim.neighbor_list()
             continue
-        if status == kernels.NONFINITE:
-            raise Unstable("nonfinite", iterations,
-                           f"non-finite positions after {iterations} L-BFGS iterations")
-        if status == kernels.OVERLAP:
-            raise Unstable(
-                "overlap", iterations,
-                f"overlap {out[2]:.4g} beyond {sim.run_params.overlap_max_fraction:g} r_g = "
-                f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
-                "minimisation; k_g is too soft for the load",
-            )
-        if status == kernels.CONVERGED:
-            status_name = "converged"
-            break
-        if status == kernels.STUCK:
-            status_name = "stuck"
-            break
-        if until is not None and until(sim):
-            status_name = "stopped"
-            break
-        if iterations >= settings.max_iterations:
+        end = _outcome(status, sim, settings, until, iterations, out, "L-BFGS")
+        if end is not None:
+            status_name = end
             break
     s.acc[:] = 0.0
     s.alpha[:] = 0.0
