@@ -106,13 +106,16 @@ _SCRIPT = textwrap.dedent(
     import sys
     import numba
     import numpy as np
-    from engine import Box, PrepareSettings, RunParams, TiltSettings, linear_nmer, prepare, tilt
+    from engine import (Box, DetectorSettings, PrepareSettings, RunParams, TiltSettings,
+                        linear_nmer, prepare, tilt)
 
     run = RunParams(parallel=True)
     pk = prepare(Box(width=6.4, height=10.0), linear_nmer(2, 0.8), run=run,
                  settings=PrepareSettings(method="lattice", n_elements=40), seed=0)
-    # both detectors; the 'fraction' one fires in this small box (its surface is wall-side)
-    res = tilt(pk, run=run, settings=TiltSettings(mode="aqs", max_angle=60.0))
+    # both detectors (record_all); the 'fraction' one fires in this small box (its surface is
+    # wall-side)
+    res = tilt(pk, run=run, settings=TiltSettings(
+        mode="aqs", max_angle=60.0, detector=DetectorSettings(record_all=True)))
     np.savez(sys.argv[1], threads=numba.get_num_threads(), pos=pk.state.pos,
              angle=pk.state.angle, theta=res.history_theta, fraction=res.history_fraction,
              evaluations=res.history_evaluations, theta_s=res.theta_fraction,
