@@ -55,6 +55,14 @@ def warm_up() -> dict[str, float]:
         sim = Simulation(_tiny_state(), contact, RunParams(newton3=newton3))
         minimize(sim, MinimizeSettings(max_iterations=3))
         out[f"minimize/{label}"] = time.perf_counter() - t0
+    # L-BFGS (MinimizeSettings.method = 'lbfgs') and sleeping grains (RunParams.sleep)
+    t0 = time.perf_counter()
+    minimize(Simulation(_tiny_state(), contact, RunParams()),
+             MinimizeSettings(method="lbfgs", max_iterations=3))
+    out["minimize/lbfgs"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    Simulation(_tiny_state(), contact, RunParams(sleep=True)).run(3)
+    out["euler/sleep"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     Simulation(_tiny_state(), contact, RunParams(), spatial_sort=True).run(3)
     out["euler/half/sorted"] = time.perf_counter() - t0
