@@ -10,9 +10,9 @@ al., Comput. Phys. Commun. 182, 2307, 2011). Defaults are the FIRE 2.0 paper's (
 f_inc 1.1, f_dec 0.5, alpha_start 0.25, f_alpha 0.99, N_P-max 2000) except the step, which is
 set by this model's stiffest vibration.
 
-Convergence: every grain's net force |F| <= tolerance x its weight M g, and every rigid grain's
-torque |tau| <= tolerance x M g r_g. Why 1e-4 (the default): a residual force dF leaves a
-position error dF / k along a mode of stiffness k. The stiffest modes are contacts,
+Convergence: every grain's net force ``|F| <= tolerance x M g`` (its weight), and every rigid
+grain's torque ``|tau| <= tolerance x M g r_g``. Why 1e-4 (the default): a residual force dF
+leaves a position error dF / k along a mode of stiffness k. The stiffest modes are contacts,
 k = k_g m, so the error is <= tolerance x g/k_g = 1.25e-8 [length] at the defaults; the softest
 modes of a stable pile are held by gravity alone (a grain in a floor pocket: k ~ M g / r_g), so
 the error is <= tolerance x r_g = 4e-5 [length] — 2,500 times below the avalanche detector's
@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from . import kernels
 from .errors import ParameterError, Unstable
 from .params import ContactParams, check_choices, field_meta, param
-from .simulation import Simulation
+from .simulation import Simulation, check_contained
 from .state import State
 
 MINIMIZE_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "stuck", "stopped")
@@ -59,7 +59,7 @@ class MinimizeSettings:
         method: 'fire' (FIRE 2.0, the reference; static friction needs it) or 'lbfgs'
             (limited-memory BFGS with a backtracking line search, kernels section 9;
             frictionless piles only) over the same coordinates, to the same tolerance.
-        tolerance: convergence: max grain |F| / (M g) and max rigid-grain |tau| / (M g r_g)
+        tolerance: convergence: max grain ``|F| / (M g)`` and max rigid-grain ``|tau| / (M g r_g)``
             both at most this [1] (module docstring: why 1e-4).
         max_iterations: cap of one minimisation [1]; beyond it the result says not converged.
         dt_max: largest FIRE step, as a fraction of the undamped stability limit of
@@ -165,8 +165,8 @@ class MinimizeResult:
         iterations: FIRE iterations (position updates) [1].
         force_evaluations: force passes, including the one at each kernel entry and after each
             velocity reset [1].
-        residual_force: max grain |F| / (M g) at the end [1].
-        residual_torque: max rigid-grain |tau| / (M g r_g) at the end [1].
+        residual_force: max grain ``|F| / (M g)`` at the end [1].
+        residual_torque: max rigid-grain ``|tau| / (M g r_g)`` at the end [1].
         rebuilds: neighbour-list rebuilds [1].
         max_overlap: largest overlap at the end [length].
     """
@@ -207,7 +207,8 @@ def minimize(
     Raises:
         ValueError: gravity is 0 (the tolerance is relative to the weight).
         ParameterError: 'lbfgs' with static friction (``check_method``).
-        Unstable: non-finite positions or an overlap beyond the run's bound.
+        Unstable: non-finite positions, an overlap beyond the run's bound or an element
+            outside the box.
     """
     settings = settings or MinimizeSettings()
     contact = sim.contact
@@ -292,7 +293,8 @@ def _outcome(status: int, sim: Simulation, settings: MinimizeSettings,
     end with, or None to go on.
 
     Raises:
-        Unstable: non-finite positions or an overlap beyond the run's bound.
+        Unstable: non-finite positions, an overlap beyond the run's bound or an element
+            outside the box.
     """
     if status == kernels.NONFINITE:
         raise Unstable("nonfinite", iterations,
@@ -304,6 +306,9 @@ def _outcome(status: int, sim: Simulation, settings: MinimizeSettings,
             f"{sim.kp.overlap_max:.4g} after {iterations} iterations of the energy "
             "minimisation; k_g is too soft for the load",
         )
+    contact = sim.contact
+    check_contained(sim.state, iterations, f"gravity g = {contact.gravity:g}, "
+                    f"k_g = {contact.k_g:g} (energy minimisation)")
     if status == kernels.CONVERGED:
         return "converged"
     if status == kernels.STUCK:

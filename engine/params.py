@@ -166,7 +166,7 @@ class ContactParams:
     """The force law of SPEC §1.
 
     Attributes:
-        k_g: spring constant; elastic force k_g m (|r_ij| - 2 r_g) n [1/time^2].
+        k_g: spring constant; elastic force ``k_g m (|r_ij| - 2 r_g) n`` [1/time^2].
         gamma: normal dissipation; force -gamma m_d (v_ij . n) n [1/time].
         gamma_s: shear friction; force -gamma_s m_d (v_ij . t) t [1/time].
         eta: viscous plate drag -eta m v [1/time] (plate_friction = 'viscous').
@@ -176,8 +176,8 @@ class ContactParams:
         damping_mass: 'element' (m_d = m, the paper as printed) or 'reduced'
             (m_d = m_i m_j / (m_i + m_j), the Gallas-type codes; immobile elements count as
             infinitely heavy).
-        plate_friction: 'viscous' (-eta m v, default), 'coulomb' (-mu_p m g v/|v|,
-            regularised as -mu_p m g v / max(|v|, v_reg) below v_reg: no static regime) or
+        plate_friction: 'viscous' (-eta m v, default), 'coulomb' (``-mu_p m g v/|v|``,
+            regularised as ``-mu_p m g v / max(|v|, v_reg)`` below v_reg: no static regime) or
             'stick' (the viscous drag plus a stick-slip anchor per element: a spring k_t m xi_p
             on the element's displacement xi_p since it last slipped, capped at mu_p m g, so
             a loaded element sticks exactly until the load exceeds mu_p m g; kernels section 8).
@@ -185,7 +185,7 @@ class ContactParams:
         v_reg: regularisation speed of the Coulomb plate friction [length/time].
         mu: interparticle friction coefficient: a tangential spring per contact
             (Cundall-Strack), k_t m xi on the tangential slip xi of the contact points,
-            capped at mu |F_n| by sliding, besides the viscous shear gamma_s; also against
+            capped at ``mu |F_n|`` by sliding, besides the viscous shear gamma_s; also against
             flat walls. 0 (the default) is the paper's model, computed by the frictionless
             kernels bit for bit.
         k_t_ratio: tangential spring constant over k_g (k_t = k_t_ratio k_g) [1]; 2/7, the

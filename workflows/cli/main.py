@@ -29,10 +29,15 @@ from ..study.errors import StudyErrors
 if TYPE_CHECKING:  # annotations only: the loader imports the engine (see above)
     from ..study.loader import Study
 
-def _study(path: str, overrides: Sequence[str], max_cases: int | None = None) -> Study:
+def _study(args: argparse.Namespace) -> Study:
+    """The command's study (``args.study``, ``--set``, ``--max-cases``); its notes (a file value
+    a grid axis replaces) on stderr."""
     from ..study.loader import DEFAULT_MAX_CASES, load_study
 
-    return load_study(path, overrides, max_cases=max_cases or DEFAULT_MAX_CASES)
+    study = load_study(args.study, args.overrides, max_cases=args.max_cases or DEFAULT_MAX_CASES)
+    for note in study.notes:
+        print(f"repose {args.command}: note: {note}", file=sys.stderr)
+    return study
 
 
 def _add_max_cases(p: argparse.ArgumentParser) -> None:
@@ -60,6 +65,64 @@ def _positive_int(text: str) -> int:
     return _count(text, 1)
 
 
+def _add_force(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--force", action="store_true",
+                   help=f"replace the -o file even when it is not a repose {what} (never an "
+                        "input of the command)")
+
+
+def _alpha(text: str) -> float:
+    """--alpha: a significance level in (0, 1) (5 read p = 0.13 as "confident yes")."""
+    allowed = f"{text}: allowed: a significance level in (0, 1) (e.g. 0.01)"
+    try:
+        alpha = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not 0.0 < alpha < 1.0:  # (nan is not)
+        raise argparse.ArgumentTypeError(allowed)
+    return alpha
+
+
+def _tolerance(text: str) -> float:
+    """--tol of convergence: a finite number > 0."""
+    allowed = (f"{text}: allowed: a finite number > 0 (the largest |paired change| in the "
+               "variable's units)")
+    try:
+        tol = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not (math.isfinite(tol) and tol > 0.0):
+        raise argparse.ArgumentTypeError(allowed)
+    return tol
+
+
+def _chain(text: str) -> list[int]:
+    """--chain of convergence: level indices, comma-separated."""
+    allowed = (f"{text!r}: allowed: two or more level indices >= 0, comma-separated, coarse to "
+               "fine (e.g. 0,1,2)")
+    try:
+        chain = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if len(chain) < 2 or min(chain) < 0:
+        raise argparse.ArgumentTypeError(allowed)
+    return chain
+
+
+def _level_value(text: str) -> tuple[Any, float]:
+    """--ref LEVEL=VALUE: (level, value); an integer level is an int (aspect = 2)."""
+    allowed = f"{text!r}: allowed: LEVEL=VALUE with a number VALUE (e.g. 2=40)"
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(allowed) from None
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(allowed)
+    return (int(key) if key.lstrip("-").isdigit() else key), number
+
+
 def _add_set(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the study by its dotted key (TOML value, e.g. "
@@ -73,6 +136,8 @@ def _default_archive(study: Study) -> Path:
 def _human_time(seconds: float) -> str:
     if not math.isfinite(seconds):
         return "?"
+    if seconds < 10:  # "0 s" read as no time at all
+        return f"{seconds:.2g} s"
     if seconds < 120:
         return f"{seconds:.0f} s"
     if seconds < 7200:
@@ -105,7 +170,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not args.study:
         print("repose validate: a study file is needed (or --schema PROTOCOL)", file=sys.stderr)
         return 2
-    study = _study(args.study, args.overrides, args.max_cases)
+    study = _study(args)
     axes = " × ".join(f"{a.dim} ({a.size})" for a in study.grid.axes) or "(none: one case)"
     print(f"{study.file}: study '{study.name}', protocol {study.protocol.name}")
     print(f"axes: {axes}")
@@ -113,11 +178,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(f"{study.n_cases} cases" + (f" ({n_unique} distinct)" if n_unique != study.n_cases
                                       else ""))
     stages = study.stage_ids
-    prep = proto = 0.0
+    prep = proto = longest = 0.0
     seen: set[str] = set()
     for c in study.cases:
         a, b = c.spec.element_steps()
         proto += b
+        longest = max(longest, a + b)
         if c.stage_id not in seen:
             seen.add(c.stage_id)
             prep += a
@@ -125,7 +191,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     store_root = Path(args.store) if args.store else default_store(archive)
     state = StoreState()
     if (store_root / "cases").is_dir():
-        st = Store(store_root, clean=False)
+        st = Store(store_root, clean=False, create=False)
         state = from_store(st, (c.case_id for c in study.cases), stages,
                            lambda s: packing_path(st.packings_dir, s).exists())
     done, calibration = state.done, state.calibration
@@ -138,8 +204,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
           "after preparation)")
     if done:
         print(f"{len(done)} of {n_unique} cases already finished in {store_root}")
+    # no case is shared between workers: the time is never below the longest case's (1000
+    # workers gave "<= 0 s"), as in study.estimate
+    bound = max(total / workers, longest) / rate
     print(f"estimated cost: <= {total:.3g} element-steps (preparations {prep:.3g}, "
-          f"{study.protocol.name} {proto:.3g}); <= {_human_time(total / rate / workers)} on "
+          f"{study.protocol.name} {proto:.3g}); <= {_human_time(bound)} on "
           f"{workers} workers at {rate:.3g} element-steps/s ({how}); upper bound: every "
           "preparation to max_time, every protocol to its end (tilts stop at the avalanche)")
     est = estimate([(c.case_id, c.stage_id, c.spec) for c in study.cases], calibration,
@@ -156,15 +225,64 @@ def cmd_validate(args: argparse.Namespace) -> int:
               f"{est.n_cases} cases and {est.n_stages} packings to run, calibrated from "
               f"{calibration.n_records} records of the store ({calibration.describe()}){rest}; "
               "start-up (Numba cache, dask workers) not included")
-    return 0
+    problems = _path_problems(study, archive, store_root, bool(args.store),
+                              bool(args.output), est.n_cases > 0)
+    for problem in problems:
+        print(f"repose validate: {problem}", file=sys.stderr)
+    return 1 if problems else 0
 
 
-def _summary_plot(archive: Path | None) -> Path | None:
-    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive.
+def _path_problems(study: Study, archive: Path, store_root: Path, store_given: bool,
+                   output_given: bool, cases_to_run: bool) -> list[str]:
+    """What ``repose run`` would refuse about its archive and store paths (``run_study``'s
+    checks), found without making anything."""
+    from ..execution.errors import RunError
+    from ..execution.execute import (
+        check_paths,
+        check_store_folder,
+        check_store_writable,
+        store_label,
+    )
+    from ..execution.store import Store
+
+    problems = []
+    label = store_label(store_root, store_given)
+    checks = [lambda: check_paths(study, archive, store_root, store_given, make=False,
+                                  option="-o" if output_given else "the default -o"),
+              lambda: check_store_folder(store_root, label)]
+    if cases_to_run and (store_root / "cases").is_dir():
+        checks.append(lambda: check_store_writable(
+            Store(store_root, clean=False, create=False), label))
+    for check in checks:
+        try:
+            check()
+        except RunError as e:
+            problems.append(str(e))
+    return problems
+
+
+def _summary_target(archive: Path, study: Study, force: bool) -> Any:
+    """The summary figure beside ``-o`` (``ARCHIVE.png``), checked before the run: a file
+    there that is not a repose summary figure is not replaced without ``--force``."""
+    from .. import outputs
+
+    png = archive.with_suffix(".png")
+    if png == archive:
+        raise outputs.OutputRefused(f"-o {archive}: its summary figure would be the archive "
+                                    "itself; allowed: an archive name ending .nc")
+    return outputs.check(png, "summary", inputs=[study.file], force=force,
+                         option="the summary figure (beside -o)")
+
+
+def _summary_plot(archive: Path | None, target: Any = None) -> Path | None:
+    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive
+    (``target``: its checked ``outputs.Target``; default: checked now).
 
     Drawn when at most two axes besides the seed remain (x: aspect if varied, else the first
     axis; the other one as line colour); None otherwise.
     """
+    from .. import outputs
+
     if archive is None:
         return None
     from ..archive.dataset import open_archive
@@ -180,7 +298,8 @@ def _summary_plot(archive: Path | None) -> Path | None:
     x = "aspect" if "aspect" in axes else axes[0]
     hue = next((a for a in axes if a != x), None)
     ax = plots.against_axis(ds, x, var, hue=hue)
-    return plots.save(ax, Path(archive).with_suffix(".png"))
+    return plots.save(ax, target if target is not None else outputs.check(
+        Path(archive).with_suffix(".png"), "summary", inputs=[archive]))
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -192,24 +311,32 @@ def _interrupt(signum: int, frame: object) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
-    from ..execution.execute import run_study
+    from ..execution.execute import check_paths, default_store, run_study
 
     # SIGTERM (and SIGINT where a non-interactive shell ignored it) stop the run like Ctrl-C:
     # finished cases stay in the store and the archive of what is done is written
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGINT, _interrupt)
 
-    study = _study(args.study, args.overrides, args.max_cases)
+    study = _study(args)
     archive = Path(args.output) if args.output else _default_archive(study)
+    batch = _batch_cluster(args)
+    if args.dry_run:
+        return _dry_run(args, study, archive, batch)
+    # the archive and store paths first (run_study checks them again), then the figure beside
+    store = Path(args.store) if args.store else default_store(archive)
+    check_paths(study, archive, store, bool(args.store), args.force,
+                option="-o" if args.output else "the default -o")
+    sidecar = _summary_target(archive, study, args.force)
     stream = None if args.quiet else sys.stderr
     summary = run_study(
         study, archive, store_root=args.store, workers=args.workers, scheduler=args.scheduler,
         resume=args.resume, retry_failed=args.retry_failed, stream=stream,
         command=" ".join(["repose", *sys.argv[1:]]), archive_only=args.archive_only,
-        force=args.force,
+        force=args.force, batch=batch,
     )
     print(f"archive: {summary.archive}")
-    plot = _summary_plot(summary.archive)
+    plot = _summary_plot(summary.archive, sidecar)
     if plot is not None:
         print(f"plot: {plot}")
     print(f"{summary.n_cases} cases: {summary.n_reused} reused, {summary.n_run} run now "
@@ -220,6 +347,49 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"dashboard was at {summary.dashboard}")
     for f in summary.failures[:20]:
         print(f"  {f}")
+    return 0
+
+
+def _batch_cluster(args: argparse.Namespace) -> Any:
+    """The ``BatchCluster`` of ``--cluster KIND`` (None for the LocalCluster)."""
+    from ..execution.errors import RunError
+
+    if args.cluster == "local":
+        for opt in ("min_jobs", "max_jobs", "shared_store"):
+            if getattr(args, opt) not in (None, False):
+                raise RunError(f"--{opt.replace('_', '-')} needs --cluster slurm|pbs|sge|lsf "
+                               "(the jobs of a batch scheduler)")
+        return None
+    from ..execution.clusters import BatchCluster
+
+    return BatchCluster(args.cluster, min_jobs=args.min_jobs or 0, max_jobs=args.max_jobs,
+                        shared_store=args.shared_store)
+
+
+def _dry_run(args: argparse.Namespace, study: Study, archive: Path, batch: Any) -> int:
+    """``run --dry-run``: what the run would start, and a batch cluster's job script; nothing
+    is run or submitted."""
+    from ..execution import clusters
+    from ..execution.execute import default_store, default_workers
+    from ..execution.store import Store
+
+    store_root = Path(args.store).absolute() if args.store else default_store(archive)
+    ids = {c.case_id for c in study.cases}
+    done = Store(store_root, clean=False).done_ids() if (store_root / "cases").is_dir() else set()
+    n_todo = len(ids) if not args.resume else len(ids - done)
+    print(f"study {study.name}: {len(ids)} cases, {len(ids) - n_todo} already in {store_root}, "
+          f"{n_todo} to run (archive {archive})")
+    if batch is None:
+        where = args.scheduler or (
+            "this process, without dask" if args.workers == 0 else
+            f"a LocalCluster of {args.workers or default_workers()} workers (1 thread each)")
+        print(f"would run on {where}; nothing was run")
+        return 0
+    jobs = clusters.plan(batch, max(1, n_todo))
+    clusters.check_store(store_root, batch)
+    print(f"would run on {jobs.describe()}")
+    print("job script (dask-jobqueue; not submitted, the scheduler's address is the run's):")
+    print(jobs.job_script().rstrip("\n"))
     return 0
 
 
@@ -236,7 +406,17 @@ def _open(args: argparse.Namespace) -> Any:
     return ds
 
 
-def _save_figure(ax: Any, ds: Any, output: str) -> Path:
+def _output(args: argparse.Namespace, kind: str, *inputs: str) -> Any:
+    """The command's ``-o`` checked before any work (``outputs.check``): never one of its
+    inputs, never a file that is not ours of this kind unless ``--force``, in a writable
+    folder."""
+    from .. import outputs
+
+    return outputs.check(args.output, kind, inputs=[args.archive, *inputs],  # type: ignore[arg-type]
+                         force=args.force)
+
+
+def _save_figure(ax: Any, ds: Any, output: Any) -> Path:
     """Save a figure, with the partial-archive note in it when cases are missing."""
     from ..archive.query import missing_note
     from ..plots import figures as plots
@@ -269,6 +449,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from ..archive.query import reduce, select
     from ..plots import figures as plots
 
+    out = _output(args, "figure", *getattr(args, "with_", []))
     full = _open(args)
     ds = select(full, _where(args.where))
     if args.mean_over:
@@ -287,7 +468,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     else:
         ax = plots.against_axis(ds, args.x, args.var, hue=args.hue,
                                 reference=_reference(args.ref, args.paper, args.var))
-    print(_save_figure(ax, full, args.output))
+    print(_save_figure(ax, full, out))
     return 0
 
 
@@ -295,9 +476,10 @@ def cmd_plot_series(args: argparse.Namespace) -> int:
     from ..archive.query import select
     from ..plots import figures as plots
 
+    out = _output(args, "figure")
     ds = select(_open(args), _where(args.where))
     ax = plots.series(ds, args.var, args.axis, args.offset)
-    print(_save_figure(ax, ds, args.output))
+    print(_save_figure(ax, ds, out))
     return 0
 
 
@@ -307,12 +489,14 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
 
     from engine import Packing
 
+    from .. import outputs
     from ..analysis.structure import analyze_structure
     from ..archive.query import QueryError, select
     from ..execution.packings import load_packing, packing_path
     from ..plots.figures import case_text
     from ..plots.pictures import packing_figure
 
+    target = _output(args, "figure")
     ds = select(_open(args), _where(args.where))
     stages = sorted({str(v) for v in np.asarray(ds["stage_id"].values).ravel() if str(v)})
     if len(stages) != 1:
@@ -327,19 +511,21 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
     fig = packing_figure(s.pos, s.grain_of, s.grain_start, result,
                          title=f"{case} — {packing.shape.name}" if case
                          else f"{packing.shape.name}, seed {packing.seed}")
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=150)
-    print(out)
+    print(outputs.save_figure(fig, target))
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
     """A case's pile as extended XYZ (OVITO, ASE) or a LAMMPS dump, recomputed on demand."""
+    from dataclasses import replace
+
     from ..export.frames import case_frames, locate
     from ..export.xyz import write_lammps_dump, write_xyz
 
+    target = _output(args, "export")
     located = locate(args.archive, _where(args.where), args.store)
+    if located.packing_file is not None:  # an input too: never replaced
+        target = replace(target, inputs=(*target.inputs, Path(located.packing_file)))
     if not located.same_code:
         print(f"repose export: note: the archive's case id {located.archived_id[:12]} is not "
               f"this code's {located.case.case_id[:12]} (another code version): the pile is "
@@ -347,7 +533,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     frames = case_frames(located, args.what)
     out = Path(args.output)
     fmt = args.format or ("lammps" if out.suffix in (".dump", ".lammpstrj") else "xyz")
-    (write_lammps_dump if fmt == "lammps" else write_xyz)(out, frames)
+    (write_lammps_dump if fmt == "lammps" else write_xyz)(target, frames)
     source = located.packing_file or "prepared again (no stored packing)"
     print(f"{out}: {len(frames)} frame(s), {frames[0].pos.shape[0] if frames else 0} elements; "
           f"{located.case.label()}; packing: {source}")
@@ -369,6 +555,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from ..plots.motion import avalanche_clip, collapse_clip
 
     writer_for(Path(args.output), args.fps)  # a bad suffix or fps before minutes of work
+    target = _output(args, "movie")
     _open(args)  # says so on stderr when the archive is partial
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("animate", located)
@@ -379,7 +566,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     else:
         clip = avalanche_clip(located, 60 if args.frames is None else args.frames,
                               args.every, args.until_moved, args.max_time)
-    out = write_animation(clip, args.output, fps=args.fps, dpi=args.dpi)
+    out = write_animation(clip, target, fps=args.fps, dpi=args.dpi)
     print(f"{out}: {clip.n_frames} frames at {args.fps:g} fps; {clip.title}; "
           f"{clip.stamps[0]} … {clip.stamps[-1]}")
     return 0
@@ -392,12 +579,13 @@ def cmd_plot_avalanche(args: argparse.Namespace) -> int:
     from ..plots.history import save_figure
     from ..plots.motion import failing_step
 
+    target = _output(args, "figure")
     ds = _open(args)
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("plot avalanche", located)
     fig = avalanche_figure(failing_step(located), float(located.case.spec.contact.radius),
                            located.case.label())
-    print(save_figure(fig, args.output, ds))
+    print(save_figure(fig, target, ds))
     return 0
 
 
@@ -405,8 +593,9 @@ def cmd_plot_history(args: argparse.Namespace) -> int:
     """Fraction displaced, kinetic energy (and the aqs residual) of one case against θ."""
     from ..plots.history import history_figure, one_case, save_figure
 
+    target = _output(args, "figure")
     ds = _open(args)
-    print(save_figure(history_figure(one_case(ds, _where(args.where))), args.output, ds))
+    print(save_figure(history_figure(one_case(ds, _where(args.where))), target, ds))
     return 0
 
 
@@ -466,20 +655,20 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     from ..archive.query import select
 
     ds = select(_open(args), _where(args.where))
-    chain = [int(x) for x in args.chain.split(",")]
     for var in args.var or ["theta_s"]:
-        cells = convergence(ds, var, args.axis, chain, args.tol)
+        cells = convergence(ds, var, args.axis, args.chain, args.tol)
         print(format_convergence(cells, ds, var, args.axis, args.tol))
     return 0
 
 
-def _reference(refs: list[str] | None, paper: bool, var: str) -> dict[Any, float] | None:
-    """Reference values from ``--ref LEVEL=VALUE`` options, or the paper's for ``var``."""
+def _reference(refs: list[tuple[Any, float]] | None, paper: bool,
+               var: str) -> dict[Any, float] | None:
+    """Reference values from ``--ref LEVEL=VALUE`` options (``_level_value``), or the paper's
+    for ``var``."""
     from ..analysis.reference import PAPER_TABLE1
 
     if refs:
-        return {int(k) if k.lstrip("-").isdigit() else k: float(v)
-                for k, v in (r.split("=", 1) for r in refs)}
+        return dict(refs)
     if not paper:
         return None
     if var not in PAPER_TABLE1:
@@ -542,6 +731,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=_workers_run, help="LocalCluster worker processes "
                    "(default: one per core; 0: run here without dask)")
     r.add_argument("--scheduler", help="address of an existing dask scheduler (tcp://…)")
+    r.add_argument("--cluster", choices=("local", "slurm", "pbs", "sge", "lsf"),
+                   default="local", help="where the workers come from: a LocalCluster "
+                   "(default) or jobs of a batch scheduler through dask-jobqueue, set up by "
+                   "dask's configuration jobqueue.KIND.* (README, 'Running on a cluster')")
+    r.add_argument("--min-jobs", type=_workers_run, metavar="N",
+                   help="--cluster: jobs kept while the run lasts (default 0)")
+    r.add_argument("--max-jobs", type=_positive_int, metavar="N",
+                   help="--cluster: jobs at most (default: as many as the cases can use)")
+    r.add_argument("--shared-store", action="store_true",
+                   help="--cluster: the store is shared by every job although its path looks "
+                        "node-local (/tmp, tmpfs: a single-node cluster)")
+    r.add_argument("--dry-run", action="store_true",
+                   help="print what the run would start (with --cluster: the job script "
+                        "dask-jobqueue would submit); run and submit nothing")
     r.add_argument("--store", help="store directory (default: <archive dir>/store)")
     r.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip cases already finished in the store (default; --no-resume "
@@ -552,7 +755,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--retry-failed", action="store_true",
                    help="also re-run cases recorded as failed or unstable")
     r.add_argument("--force", action="store_true",
-                   help="replace the -o file even when it is not an archive of this study")
+                   help="replace the -o file (and the summary figure beside it) even when it "
+                        "is not an archive of this study (not a repose summary figure)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     _add_set(r)
     _add_max_cases(r)
@@ -582,7 +786,7 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--y", required=True, help="axis along y")
         else:
             k.add_argument("--hue", help="one line per value of this axis")
-            k.add_argument("--ref", action="append", metavar="X=VALUE",
+            k.add_argument("--ref", action="append", metavar="X=VALUE", type=_level_value,
                            help="reference values drawn as stars")
             k.add_argument("--paper", action="store_true",
                            help="draw the paper's Table I values of the variable as stars")
@@ -596,6 +800,7 @@ def build_parser() -> argparse.ArgumentParser:
         k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
                        help="average these axes first (not the seed axis: it is the spread)")
         k.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+        _add_force(k, "figure")
         k.set_defaults(func=cmd_plot)
 
     se = psub.add_parser("series", help="a time series per axis level, offset (paper Fig. 4)")
@@ -605,12 +810,14 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--offset", type=float, default=0.2, help="vertical offset between curves")
     se.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     se.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(se, "figure")
     se.set_defaults(func=cmd_plot_series)
     pk = psub.add_parser("packing", help="positions and Delaunay defects of one case's packing")
     pk.add_argument("archive")
     pk.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     pk.add_argument("--store", help="store directory (default: <archive dir>/store)")
     pk.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(pk, "figure")
     pk.set_defaults(func=cmd_plot_packing)
 
     av = psub.add_parser("avalanche", help="the pile at theta_s coloured by how far each "
@@ -620,6 +827,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="select exactly one tilt case (every axis of the archive)")
     av.add_argument("--store", help="store directory (default: <archive dir>/store)")
     av.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(av, "figure")
     av.set_defaults(func=cmd_plot_avalanche)
     hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
                                          "against the tilt angle, theta_s marked")
@@ -627,6 +835,7 @@ def build_parser() -> argparse.ArgumentParser:
     hi.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
                     help="select exactly one tilt case (every axis of the archive)")
     hi.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    _add_force(hi, "figure")
     hi.set_defaults(func=cmd_plot_history)
 
     an = sub.add_parser("animate", help="a collapse or a tilt avalanche of one case as mp4 "
@@ -652,6 +861,7 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--dpi", type=float, default=100.0, help="resolution (default 100)")
     an.add_argument("--store", help="store directory (default: <archive dir>/store)")
     an.add_argument("-o", "--output", required=True, help="animation file (.mp4 or .gif)")
+    _add_force(an, "movie")
     an.set_defaults(func=cmd_animate)
 
     ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
@@ -667,6 +877,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--format", choices=("xyz", "lammps"),
                     help="default: from the suffix (.dump/.lammpstrj: lammps, else xyz)")
     ex.add_argument("-o", "--output", required=True, help="output file (.xyz, .dump)")
+    _add_force(ex, "export")
     ex.set_defaults(func=cmd_export)
 
     inf = sub.add_parser("info", help="what an archive holds: axes, cases by status, "
@@ -678,8 +889,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("archive")
     rp.add_argument("-o", "--output", default="report.html",
                     help="the page (default report.html)")
-    rp.add_argument("--force", action="store_true",
-                    help="replace the -o file even when it is not a repose report")
+    _add_force(rp, "report")
     rp.set_defaults(func=cmd_report)
     ls = sub.add_parser("ls", help="what a store holds: cases per study and code version, "
                                    "packings, sizes")
@@ -697,7 +907,8 @@ def build_parser() -> argparse.ArgumentParser:
     od.add_argument("archive")
     od.add_argument("--var", default="theta_s", help="variable (default theta_s)")
     od.add_argument("--axis", default="aspect", help="levels compared (default aspect)")
-    od.add_argument("--alpha", type=float, default=0.01, help="family-wise level per cell")
+    od.add_argument("--alpha", type=_alpha, default=0.01,
+                    help="family-wise level per cell, in (0, 1) (default 0.01)")
     od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     od.set_defaults(func=cmd_ordering)
 
@@ -706,10 +917,11 @@ def build_parser() -> argparse.ArgumentParser:
     cv.add_argument("archive")
     cv.add_argument("--var", action="append", help="variable (default theta_s; repeatable)")
     cv.add_argument("--axis", required=True, help="refinement axis, e.g. a zipped 'tilt' axis")
-    cv.add_argument("--chain", required=True,
+    cv.add_argument("--chain", required=True, type=_chain,
                     help="level indices along the axis, coarse to fine, e.g. 0,1,2,3")
-    cv.add_argument("--tol", type=float, required=True,
-                    help="largest |paired change| of the last pair that counts as converged")
+    cv.add_argument("--tol", type=_tolerance, required=True,
+                    help="largest |paired change| of the last pair that counts as converged "
+                         "(> 0)")
     cv.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     cv.set_defaults(func=cmd_convergence)
 
@@ -720,7 +932,7 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--axis", default="aspect", help="levels (default aspect)")
     rf.add_argument("--key", help="coordinate along the axis that indexes the reference "
                                   "(e.g. aspect on a zipped axis)")
-    rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE",
+    rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE", type=_level_value,
                     help="reference values (default: Table I of the paper for theta_s, p_d)")
     rf.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     rf.set_defaults(func=cmd_reference)
@@ -729,7 +941,8 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("archive")
     rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
     rb.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
-    rb.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
+    rb.add_argument("--alpha", type=_alpha, default=0.05,
+                    help="significance level, in (0, 1) (default 0.05)")
     rb.add_argument("--format", choices=("table", "json"), default="table")
     rb.set_defaults(func=cmd_robustness)
 
@@ -740,8 +953,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``repose`` console script; returns the exit code."""
     from ..archive.query import QueryError
-    from ..execution.errors import Interrupted, RunError, RunStopped
+    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped, WriteFailed
     from ..plots.figures import PlotError
+    from .streams import StdoutFailed, run_guarded, silence_stdout, stdout_closed
 
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -751,8 +965,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.command = "query"
     else:
         args = parser.parse_args(argv)
+    if stdout_closed():  # started with standard output closed (repose info A.nc >&-)
+        print(f"repose {args.command}: standard output is closed, so nothing could be "
+              "written; allowed: an open standard output (a terminal, a pipe, > FILE)",
+              file=sys.stderr)
+        return 1
     try:
-        return int(args.func(args) or 0)
+        return run_guarded(args.func, args)
+    except StdoutFailed as e:  # a full device, an I/O error (repose info A.nc > /dev/full)
+        print(f"repose {args.command}: {e.describe()}", file=sys.stderr)
+        silence_stdout()
+        return 1
     except BrokenPipeError:
         # the reader went away (repose query … | head -1): stop quietly; stdout goes to
         # /dev/null so the interpreter's final flush does not raise again
@@ -770,13 +993,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (QueryError, PlotError) as e:
         print(f"repose {args.command}: {e}", file=sys.stderr)
         return 2
+    except WriteFailed as e:  # an output that could not be written (read-only, full, gone)
+        print(f"repose {args.command}: {e.describe()}", file=sys.stderr)
+        return 1
     except FileNotFoundError as e:
         print(f"repose {args.command}: {e}", file=sys.stderr)
         return 2
     except Interrupted as e:  # a run stopped after writing the archive of what is done
         print(e.message(), file=sys.stderr)
         return 130
-    except RunStopped as e:  # a store or archive write failed (full disk): said in one line
+    except (RunStopped, CasesLost) as e:  # infrastructure (a write, the scheduler, workers)
         print(f"repose {args.command}: {e.message()}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as e:

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import outputs
+
 FORMATS = (".png", ".pdf")
 
 
@@ -194,7 +196,9 @@ def against_axis(
     """``var`` against one axis: seed mean with ± std error bars, one line per ``hue`` value.
 
     A categorical ``x`` (strings) is drawn at equally spaced positions. ``reference`` (x value ->
-    value, e.g. the paper's Table I) is drawn as black stars. Returns the Axes.
+    value, e.g. the paper's Table I) is drawn as black stars; when its keys are ``hue`` values
+    instead (the paper's value per aspect, against a friction axis), each as a star-marked
+    dashed line across the plot in its line's colour. Returns the Axes.
     """
     plt = _pyplot()
     # a member of a zipped axis (e.g. n_elements of a 'size' axis): drawn along that axis, in
@@ -214,8 +218,14 @@ def against_axis(
         enumerate(np.asarray(mean[hue].values).tolist())]
     f = display_factor(var)
     for h, m, s in groups:
-        ax.errorbar(pos, f * np.asarray(m.values, float), yerr=f * np.asarray(s.values, float),
-                    marker="o", capsize=3, label=None if h is None else f"{hue} = {h}")
+        line = ax.errorbar(pos, f * np.asarray(m.values, float),
+                           yerr=f * np.asarray(s.values, float), marker="o", capsize=3,
+                           label=None if h is None else f"{hue} = {h}")
+        if reference and h is not None and h in reference and not any(
+                v in reference for v in xv.tolist()):
+            ax.plot([pos.min(), pos.max()], [f * reference[h]] * 2, "--", marker="*",
+                    markersize=10, color=line[0].get_color(), alpha=0.8,
+                    label=f"{reference_label}, {hue} = {h}")
     if reference:
         ref = [(p, reference[v]) for p, v in zip(pos, xv.tolist(), strict=True)
                if v in reference]
@@ -239,21 +249,23 @@ def against_axis(
     return ax
 
 
-def save(ax: Any, path: str | Path) -> Path:
-    """Save the Axes' figure as PNG or PDF (by extension) and close it.
+def save(ax: Any, path: str | Path | outputs.Target) -> Path:
+    """Save the Axes' figure as PNG or PDF (by extension) through the guarded writer
+    (``outputs``: a checked ``Target``, or a path checked now) and close it.
 
     Raises:
         PlotError: another extension.
+        OutputRefused: a file there that is not a repose figure (without ``--force``).
     """
-    path = Path(path)
-    if path.suffix.lower() not in FORMATS:
-        raise PlotError(f"-o {path}: allowed extensions: {', '.join(FORMATS)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    target = outputs.as_target(path, "figure")
+    if target.path.suffix.lower() not in FORMATS:
+        raise PlotError(f"-o {target.path}: allowed extensions: {', '.join(FORMATS)}")
     fig = ax.figure
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    _pyplot().close(fig)
-    return path
+    try:
+        return outputs.save_figure(fig, target)
+    finally:
+        _pyplot().close(fig)
 
 
 def series(

@@ -4,7 +4,7 @@ Contract: ``parse_grid`` reads the [grid] table into ``Axis`` objects (appending
 every bad axis), ``expand`` takes the product of the axes in file order (C order: the last axis
 varies fastest) over the base values, and ``check_cases`` builds the engine objects of every
 case, checks them (stability limit, grain and pile against the box) and gives each its
-identity. Axis forms, keyed by a dotted path ('model.k_g') or a unique short name ('k_g'):
+identity. Axis forms, keyed by a dotted path ('model.k_g') or a unique short name ('k_g')::
 
     aspect = [1, 2, 3]                                   # explicit list
     k_g = {start = 10, stop = 40, num = 4}               # linear range, both ends included
@@ -35,7 +35,8 @@ import numpy as np
 from . import identity
 from .case import CaseSpec, KeyRefused, build_spec
 from .errors import StudyError
-from .schema import MISSING, Schema
+from .names import group_name_problem, names_in_use
+from .schema import INT64, INT64_TEXT, MISSING, Schema
 
 RANGE_KEYS = frozenset({"start", "stop", "num", "step", "scale"})
 SEED_PATH = "scene.seed"
@@ -196,6 +197,10 @@ def _range(
         if not (isinstance(start, int) and isinstance(num, int) and num >= 1 and start >= 0):
             errors.append(StudyError(file, key, spec, "{start >= 0, num >= 1} integers"))
             return None
+        if start + num - 1 > INT64[1]:
+            errors.append(StudyError(file, key, spec, "{start >= 0, num >= 1} integers, "
+                                     "start + num - 1 <= 2^63 - 1 (the archive's int64)"))
+            return None
         return range(start, start + num)
     if "start" not in spec or "stop" not in spec or ("num" in spec) == ("step" in spec):
         errors.append(StudyError(file, key, spec, "{start, stop, num[, scale]} or "
@@ -233,6 +238,9 @@ def _range(
                                      "integer key)"))
             return None
         vals = [round(v) for v in vals]
+        if not all(INT64[0] <= v <= INT64[1] for v in vals):
+            errors.append(StudyError(file, key, spec, f"a range of {INT64_TEXT}"))
+            return None
     if len(set(vals)) != len(vals):
         errors.append(StudyError(file, key, spec, "a range of distinct values"))
         return None
@@ -254,12 +262,25 @@ def _flatten(spec: Mapping[str, Any], prefix: str, schema: Schema) -> list[tuple
     return out
 
 
+def _names_in_use(schema: Schema) -> dict[str, str]:
+    """Every name an archive of this schema holds besides its zip groups' (``names``), the
+    parameters' included: a group named after one (``seed``) would read as that parameter."""
+    used = names_in_use(schema.result_names, schema.protocol.result_dims())
+    short = schema.short_names()
+    for p in schema.params.values():
+        if p.table not in ("study", "outputs"):
+            for name in (p.path, schema.dim_name(p.path), p.name):
+                used.setdefault(name, f"the parameter {short.get(name, p.path)}")
+    return used
+
+
 def parse_grid(
     file: str, grid: Mapping[str, Any], schema: Schema, errors: list[StudyError]
 ) -> Grid:
     """Read the [grid] table (see the module docstring); append a StudyError per problem."""
     axes: list[Axis] = []
     seen: dict[str, str] = {}
+    in_use = _names_in_use(schema)
 
     def resolve(key: str, shown: str, spec: Any) -> str | None:
         path, why = schema.resolve_key(key)
@@ -282,6 +303,10 @@ def parse_grid(
                 continue
             for group, members_raw in spec.items():
                 gkey = f"grid.zip.{group}"
+                why = group_name_problem(group, in_use)
+                if why is not None:
+                    errors.append(StudyError(file, gkey, group, why))
+                    continue
                 if not isinstance(members_raw, dict) or len(members_raw) < 2:
                     errors.append(StudyError(file, gkey, members_raw,
                                              "a table of two or more parameters to zip"))

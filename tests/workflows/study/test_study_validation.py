@@ -131,7 +131,7 @@ def test_workflow_owned_keys():
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\naspect = 0")) == \
         "s.toml: scene.aspect = 0 — allowed: an integer >= 1 (elements per grain)"
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\nspacing = -0.8")) == \
-        "s.toml: scene.spacing = -0.8 — allowed: > 0"
+        "s.toml: scene.spacing = -0.8 — allowed: [1e-12, 1e+12]"
     assert one(BASE.replace("n_elements = 40", "n_elements = 40\nseed = -1")) == \
         "s.toml: scene.seed = -1 — allowed: an integer >= 0"
 
@@ -142,8 +142,8 @@ def test_combination_refused_by_the_engine_names_the_key_it_blames():
     assert one(text) == "s.toml: protocol.windows = [10.0, 50.0] — allowed: times in [0, " \
                         "duration)"
     box = BASE.replace("width = 10.0", "width = 10.0\ninner_width = 12.0")
-    assert one(box) == ("s.toml: scene.inner_width = 12.0 — allowed: 0 < inner_width <= width "
-                        "= 10, or None")
+    assert one(box) == ("s.toml: scene.inner_width = 12.0 — allowed: [1e-12, width = 10], "
+                        "or None")
 
 
 def test_step_beyond_the_stability_limit():
@@ -161,6 +161,21 @@ def test_overdamped_dynamics_has_its_own_limit_and_refuses_coulomb_plates():
                           "plate_friction = 'coulomb'")
     assert one(BASE + '[model]\ndynamics = "brownian"\n') == (
         's.toml: model.dynamics = "brownian" — allowed: one of "inertial", "overdamped"')
+
+
+def test_static_friction_needs_the_euler_dynamics():
+    msg = one(BASE + '[model]\nmu = 0.3\nintegrator = "verlet"\ndt = 0.005\n')
+    assert msg.startswith('s.toml: model.integrator = "verlet" — allowed: \'euler\' with static '
+                          "friction")
+    msg = one(BASE + '[model]\nplate_friction = "stick"\nmu_p = 0.2\ndynamics = "overdamped"\n')
+    assert msg.startswith('s.toml: model.dynamics = "overdamped" — allowed: \'inertial\' with '
+                          "static friction")
+    drop_verlet = ('scene.preparation="drop"', 'scene.prep_integrator="verlet"')
+    msg = one(BASE + '[model]\nmu = 0.3\n', drop_verlet)
+    assert msg.startswith('s.toml: scene.prep_integrator = "verlet" — allowed: \'euler\' or '
+                          "'model' with static friction")
+    # the frictionless model takes them all
+    assert loads_study(BASE + '[model]\nmu = 0.0\n', file="s.toml", overrides=drop_verlet).cases
 
 
 def test_step_beyond_the_limit_for_some_cases_of_the_grid():
@@ -244,8 +259,8 @@ def test_unknown_output_variable():
     ("[grid.zip.a]\nk_g = [1.0, 2.0]\ngamma = [1.0]", "s.toml: grid.zip.a = {k_g = 2, gamma "
      "= 1} — allowed: zipped axes of equal length"),
     ("aspect = [1, 2]\n[grid.zip.aspect]\nk_g = [1.0, 2.0]\ngamma = [1.0, 2.0]",
-     "s.toml: grid.zip.aspect = (missing) — allowed: a dimension name not used by grid.aspect "
-     "('aspect')"),
+     "s.toml: grid.zip.aspect = \"aspect\" — allowed: a name the archive does not use already "
+     "('aspect' is the parameter scene.aspect)"),
 ])
 def test_grid_errors(grid, expected):
     assert one(BASE + "[grid]\n" + grid + "\n") == expected
