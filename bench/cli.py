@@ -11,7 +11,19 @@ import argparse
 from types import ModuleType
 from typing import Any
 
-from . import accuracy, engine, estimate, history, prepare, skips, stability, study, theta
+from . import (
+    accuracy,
+    engine,
+    estimate,
+    history,
+    minimizer,
+    prepare,
+    skips,
+    sleep,
+    stability,
+    study,
+    theta,
+)
 
 COMMANDS: dict[str, ModuleType] = {
     "engine": engine,
@@ -21,6 +33,8 @@ COMMANDS: dict[str, ModuleType] = {
     "skips": skips,
     "study": study,
     "theta": theta,
+    "minimizer": minimizer,
+    "sleep": sleep,
     "estimate": estimate,
     "history": history,
 }
