@@ -26,11 +26,14 @@ from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rat
 from .state import State, build_state
 from .tilting import (
     TILT_MODES,
+    TiltFailureResult,
     TiltResult,
     TiltSettings,
     TiltStates,
     check_quasi_static,
+    failure_measures,
     tilt,
+    tilt_failure,
     tilt_run,
 )
 
@@ -63,6 +66,7 @@ __all__ = [
     "State",
     "Status",
     "StepTooLarge",
+    "TiltFailureResult",
     "TiltResult",
     "TiltSettings",
     "TiltStates",
@@ -73,6 +77,7 @@ __all__ = [
     "check_quasi_static",
     "collapse",
     "critical_dt",
+    "failure_measures",
     "flank_slope",
     "linear_nmer",
     "minimize",
@@ -83,6 +88,7 @@ __all__ = [
     "surface_profile",
     "tangential_decay_rate",
     "tilt",
+    "tilt_failure",
     "tilt_run",
     "wall_contact",
     "wall_elements",

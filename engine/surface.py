@@ -124,7 +124,11 @@ def delaunay_neighbors(
     tri_len = np.linalg.norm(pos[a] - pos[b], axis=2)
     tri_long = tri_len > cutoff
     pairs = np.stack([np.minimum(a, b).ravel(), np.maximum(a, b).ravel()], axis=1)
-    edges = np.unique(pairs, axis=0)
+    # unique rows by one int64 key per pair (i n + j sorts as the rows do; np.unique with
+    # axis=0 sorts a structured view, ~10x slower, and the collapse's flow snapshots call this
+    # hundreds of times per case)
+    key = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    edges = np.stack([key // n, key % n], axis=1)
     length = np.linalg.norm(pos[edges[:, 1]] - pos[edges[:, 0]], axis=1)
     is_bond = length <= cutoff
     bond = edges[is_bond]

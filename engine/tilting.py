@@ -48,6 +48,7 @@ that tells how early the motion that became the avalanche began).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 import typing
@@ -57,6 +58,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from . import flow
 from .detection import Detectors, DetectorSettings
 from .errors import ParameterError
 from .minimization import MinimizeResult, MinimizeSettings, minimize
@@ -65,6 +67,7 @@ from .params import field_meta as _meta
 from .preparation import Packing, PrepareSettings
 from .simulation import Simulation
 from .state import State
+from .surface import delaunay_neighbors
 
 TiltMode = Literal["ramp", "steps", "aqs"]
 TILT_MODES: tuple[str, ...] = typing.get_args(TiltMode)
@@ -602,3 +605,92 @@ def _aqs(sim: Simulation, det: Detectors, hist: _History, settings: TiltSettings
         if held_in_a_row >= GROW_AFTER and increment < settings.coarse_step:
             increment = min(2.0 * increment, settings.coarse_step)
             held_in_a_row = 0
+
+
+# ------------------------------------------------------------------ how the pile failed
+@dataclass(frozen=True, eq=False)
+class TiltFailureResult(TiltResult):
+    """``TiltResult`` and how the pile failed at Theta_s: the flow measures (``engine.flow``)
+    of the failing step as the tilt found it, from ``TiltStates.before`` (the last stable pile)
+    to ``TiltStates.after`` (aqs: where the failing minimisation stopped when the detector
+    fired: the onset of the failure, not its end). The moving region is the elements
+    displaced by more than the fraction detector's d* (``displacement`` r_g); depth is counted
+    in layers below the free surface of ``before``, the lattice directions are those of its
+    bonds (``flow.bond_orientation``); ``fail_style`` is ``flow.failure_kind``. Measured cost:
+    10-30 ms per tilt (one triangulation), against 2-9 s for an aqs tilt of 705 elements."""
+
+    fail_style: str = field(metadata=_meta(
+        "", "how the pile failed: none, surface, block or bulk (engine.flow.failure_kind)"))
+    fail_moved_fraction: float = field(metadata=_meta(
+        "1", "failing step: fraction of elements displaced beyond the fraction threshold"))
+    fail_thickness: float = field(metadata=_meta(
+        "1", "failing step: layers below the surface holding 95 % of the moved elements"))
+    fail_surface_share: float = field(metadata=_meta(
+        "1", "failing step: share of the moved elements in the top two layers"))
+    fail_alignment: float = field(metadata=_meta(
+        "1", "failing step: alignment of the displacements with the lattice directions"))
+    fail_coherence: float = field(metadata=_meta(
+        "1", "failing step: |sum of the displacements| / sum of their lengths"))
+    fail_correlation: float = field(metadata=_meta(
+        "1", "failing step: correlation of bonded moving neighbours' displacements"))
+    fail_depth_share: NDArray[np.float64] = field(metadata=_meta(
+        "1", "failing step: share of the moved elements per layer below the surface",
+        ("depth",)))
+
+
+def failure_measures(states: TiltStates, radius: float, threshold: float
+                     ) -> dict[str, object]:
+    """The ``fail_*`` fields of ``TiltFailureResult`` from the states on both sides of Theta_s.
+
+    Args:
+        states: the pile before and after the failing step.
+        radius: r_g [length].
+        threshold: an element moved if displaced by more than this [length].
+    """
+    before = states.before
+    n = before.n_mobile
+    u = states.after.pos[:n] - before.pos[:n]
+    mag = np.hypot(u[:, 0], u[:, 1])
+    moving = mag > threshold
+    sums = np.zeros(flow.N_LAYERS)
+    align = corr = math.nan
+    if moving.any():
+        graph = delaunay_neighbors(before.pos, radius)
+        depth = flow.surface_depth(before.pos, graph, n, radius, before.planes)
+        sums = flow.depth_sums(depth[moving])
+        phi0, _order = flow.bond_orientation(before.pos, graph, n)
+        align = flow.lattice_alignment(u[moving], phi0)
+        dot, norm = flow.displacement_correlation(u, graph, moving)
+        corr = dot / norm if norm > 0 else math.nan
+    thickness = flow.motion_thickness(sums)
+    coh = flow.coherence(u[moving])
+    return {
+        "fail_style": flow.failure_kind(thickness, coh),
+        "fail_moved_fraction": float(moving.mean()) if n else math.nan,
+        "fail_thickness": thickness,
+        "fail_surface_share": flow.surface_share(sums),
+        "fail_alignment": align,
+        "fail_coherence": coh,
+        "fail_correlation": corr,
+        "fail_depth_share": flow.depth_shares(sums),
+    }
+
+
+def tilt_failure(
+    packing: Packing,
+    contact: ContactParams | None = None,
+    run: RunParams | None = None,
+    settings: TiltSettings | None = None,
+) -> TiltFailureResult:
+    """``tilt``, and how the pile failed at Theta_s (``TiltFailureResult``): the tilt
+    protocol's run function."""
+    contact = contact or ContactParams()
+    settings = settings or TiltSettings()
+    result, states = tilt_run(packing, contact, run, settings)
+    found = result.found == 1
+    measures = failure_measures(states, contact.radius,
+                                settings.detector.displacement * contact.radius)
+    if not found:  # no avalanche by max_angle: the states are the same pile
+        measures["fail_style"] = "none"
+    values = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+    return TiltFailureResult(**values, **measures)  # type: ignore[arg-type]  # fields checked

@@ -86,8 +86,9 @@ def _no_cost(s: None, dt: float, n: float) -> float:
 
 
 PROTOCOLS: Mapping[str, Protocol] = {p.name: p for p in (
-    Protocol("tilt", engine.TiltSettings, engine.TiltResult, engine.tilt, _tilt_cost,
-             "tilt the prepared pile until it avalanches (Theta_s)"),
+    Protocol("tilt", engine.TiltSettings, engine.TiltFailureResult, engine.tilt_failure,
+             _tilt_cost, "tilt the prepared pile until it avalanches (Theta_s), and how it "
+             "failed"),
     Protocol("collapse", engine.CollapseSettings, engine.CollapseResult, engine.collapse,
              _collapse_cost, "move the right wall out and record the slump"),
     Protocol("prepare", None, None, None, _no_cost, "the prepared packing only"),

@@ -56,6 +56,6 @@ def test_a_case_spec_is_what_a_worker_receives():
     c = loads_study(BASE).cases[0]
     back = pickle.loads(pickle.dumps(c.spec))
     assert back == c.spec and back.payload() == c.spec.payload()
-    assert back.protocol.run is engine.tilt
+    assert back.protocol.run is engine.tilt_failure
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.spec.seed = 3  # type: ignore[misc]

@@ -45,6 +45,8 @@ DIM_NAMES = {
     "element": "mobile element",
     "grain": "grain",
     "xy": "vector component (0: x, 1: y)",
+    "depth": "layer below the free surface (0: the surface layer; the last: all deeper)",
+    "log_sample": "sample of the log-time record (log_time)",
 }
 CF_ATTRS = ("units", "units_model", "long_name")  # copied from the engine's field metadata
 ALWAYS = ("status", "status_reason", "case_id", "stage_id")

@@ -7,7 +7,8 @@ a ``Clip``: element positions per frame, the pile they are measured from, the wa
 
 Frames of a collapse: the archive's trajectory windows (``windows``, every sample; the paper's
 Fig. 3 lines), or with ``every`` a re-run of ``engine.collapse`` from the stored packing with one
-window from the moment the wall moves (``frames`` samples ``every`` apart, not stopped at rest).
+window from the moment the wall moves (``frames`` samples ``every`` apart, not stopped at rest
+or by the creep criterion, no quasi-static check).
 Frames of an avalanche: the tilt is re-run from the stored packing to Θs; from the pile the
 failing step started from (``TiltStates.before``) with gravity at Θfail, ``engine.Simulation``
 runs the case's own dynamics (damped, the model's step) for ``(frames - 1) * every`` and a frame
@@ -139,7 +140,8 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
         step = _every_steps(every, dt) * dt
         length = (n - 1) * step
         rerun = replace(settings, windows=(0.0,), window_length=length, window_every=step,
-                        duration=length + step, stop_at_rest=False)
+                        duration=length + step, stop_at_rest=False, stop_at_creep=False,
+                        quasi_static=False)
         res = engine.collapse(pk, spec.contact, spec.run, rerun)
         # the engine samples a window after each step it ends on, so t = 0 is the packing
         pos = np.concatenate([reference[None], res.windows[0]], axis=0)[:n]
