@@ -338,18 +338,19 @@ def largest_share(weight: ArrayLike, pulses: Pulses) -> float:
 
 
 def autocorrelation_peak(v: ArrayLike) -> tuple[float, int]:
-    """The first peak of the autocorrelation of a series (its regularity).
+    """The main peak of the autocorrelation of a series beyond its first zero (its regularity).
 
     R(k) = sum_i x_i x_(i+k) / sum_i x_i^2 with x = v - mean(v) (the biased estimator: |R| <= 1);
-    the first peak is the largest R(k) after R first drops below 0, up to the next zero
-    crossing: R near 1 - k/n for a periodic series of period k samples, near 0 for noise.
+    the peak is the largest R(k) from the lag where R first drops below 0 up to n / 2: for a
+    periodic series of period P samples it is R(P) = 1 - P/n (the first of its peaks, the
+    highest), for noise a few times 1/sqrt(n).
 
     Args:
         v: (n,) evenly sampled series (detrended V_x: the slow slump removed).
 
     Returns:
-        (R at the first peak [1], its lag in samples); (nan, 0) when R never goes below 0
-        and back.
+        (R at the peak [1], its lag in samples); (nan, 0) when R does not drop below 0 before
+        n / 2.
     """
     x = np.asarray(v, dtype=np.float64)
     x = x - x.mean()
@@ -358,18 +359,11 @@ def autocorrelation_peak(v: ArrayLike) -> tuple[float, int]:
     if n < 4 or norm <= 0.0:
         return math.nan, 0
     f = np.fft.rfft(x, 2 * n)
-    r = np.fft.irfft(f * np.conj(f))[:n] / norm
+    r = np.fft.irfft(f * np.conj(f))[: n // 2 + 1] / norm
     neg = np.flatnonzero(r < 0)
     if neg.shape[0] == 0:
         return math.nan, 0
-    k0 = int(neg[0])
-    back = np.flatnonzero(r[k0:] >= 0)
-    if back.shape[0] == 0:
-        return math.nan, 0
-    k1 = k0 + int(back[0])
-    after = np.flatnonzero(r[k1:] < 0)
-    k2 = k1 + int(after[0]) if after.shape[0] else n
-    k = k1 + int(np.argmax(r[k1:k2]))
+    k = int(neg[0]) + int(np.argmax(r[neg[0]:]))
     return float(r[k]), k
 
 

@@ -150,3 +150,42 @@ def test_collapse_keeps_every_element_inside_the_box():
     assert res.windows[0].shape == (6, pk.state.n_mobile, 2)
     assert np.nanmax(res.v_x) > 0.0  # the pile flows to the right once the wall is gone
     assert res.collapse_element_steps == res.collapse_steps * pk.state.n_mobile
+
+
+def test_collapse_runs_to_rest_and_its_final_pile_is_a_static_equilibrium():
+    # a small ordered monomer pile (5 rows) on the lined floor: it slumps and comes to rest by
+    # the preparation's rest criterion, long before the cap; the rest state is a minimum of
+    # the energy (the minimiser leaves it where it is); and it flowed like a crystal, along its
+    # lattice rows near the top (no rotation: monomers)
+    box = Box(width=24.0, height=10.0, inner_width=6.4)
+    pk = prepare(box, MONOMER, settings=PrepareSettings(method="lattice", n_elements=36), seed=0)
+    res = collapse(pk, settings=CollapseSettings(duration=20000.0, windows=()))
+    assert res.end_reason == "rest" and res.at_rest == 1 and res.arrested == 1
+    assert res.collapse_time < 20000.0
+    assert res.qs_converged == 1 and res.qs_moved_fraction == 0.0
+    assert abs(res.qs_slope_deg - res.slope_deg) < 0.1 and abs(res.qs_shift) < 1e-3
+    assert 0.0 < res.slope_deg < 60.0 and res.height > 0.0
+    assert res.rotational_share == 0.0 and res.turned_fraction == 0.0
+    assert res.lattice_order > 0.9 and abs(res.lattice_angle) < 1.0
+    # the log-time record: doubling times from log_start, and the end
+    lt = res.log_time
+    assert lt[0] == 10.0 and lt[-1] == res.collapse_time and np.all(np.diff(lt) > 0)
+    assert res.log_slope.shape == lt.shape == res.log_height.shape
+    assert res.ke.shape == res.moving_fraction.shape == res.time.shape
+    assert res.moving_fraction_max > 0.0 and res.motion_time <= res.collapse_time
+    assert np.nansum(res.depth_share) == pytest.approx(1.0)
+
+
+def test_creep_criterion_stops_a_pile_that_no_longer_changes():
+    from engine.collapsing import _crept, log_steps
+
+    s = CollapseSettings()
+    assert log_steps(10.0, 4, 80.0, 0.01) == [1000, 1189, 1414, 1682, 2000, 2378, 2828, 3364,
+                                              4000, 4757, 5657, 6727, 8000]
+    # (t, slope, height, com_x): a doubling apart
+    assert _crept((2000.0, 30.3, 20.0, 11.0), (1000.0, 30.0, 20.1, 10.99), s)
+    assert not _crept((2000.0, 31.0, 20.0, 11.0), (1000.0, 30.0, 20.0, 11.0), s)  # slope
+    assert not _crept((2000.0, 30.0, 19.0, 11.0), (1000.0, 30.0, 20.0, 11.0), s)  # height
+    assert not _crept((2000.0, 30.0, 20.0, 11.1), (1000.0, 30.0, 20.0, 11.0), s)  # sliding
+    assert _crept((2000.0, math.nan, 20.0, 11.0), (1000.0, math.nan, 20.0, 11.0), s)
+    assert not _crept((2000.0, 30.0, 20.0, 11.0), (1000.0, math.nan, 20.0, 11.0), s)
