@@ -385,6 +385,21 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_collapse(args: argparse.Namespace) -> int:
+    """The paper's Fig. 3: a collapse case's trajectories over consecutive intervals."""
+    from ..export.frames import locate
+    from ..plots.animation import trajectories_figure
+    from ..plots.history import save_figure
+    from ..plots.motion import collapse_window
+
+    ds = _open(args)
+    located = locate(args.archive, _where(args.where), args.store)
+    _note_code("plot collapse", located)
+    clips = [collapse_window(located, t, args.span, args.every) for t in args.at or [200.0]]
+    print(save_figure(trajectories_figure(clips), args.output, ds))
+    return 0
+
+
 def cmd_plot_avalanche(args: argparse.Namespace) -> int:
     """The pile at Θs coloured by how far each element moved in the failing step."""
     from ..export.frames import locate
@@ -458,6 +473,24 @@ def cmd_ordering(args: argparse.Namespace) -> int:
     ds = select(_open(args), _where(args.where))
     comps, largest = ordering(ds, args.var, args.axis, alpha=args.alpha)
     print(format_ordering(comps, largest, args.var, args.axis))
+    return 0
+
+
+def cmd_angles(args: argparse.Namespace) -> int:
+    """Θr of a collapse archive against Θs of a tilt archive of the same piles."""
+    from ..analysis.angles import format_angles, paired_angles
+    from ..archive.dataset import open_archive
+    from ..archive.query import select
+
+    dynamic = select(_open(args), _where(args.where))
+    static = select(open_archive(args.static), _where(args.where))
+    print(format_angles(paired_angles(dynamic, static, args.var_r, args.var_s), args.alpha))
+    if args.plot:
+        from ..plots.angles import angles_figure
+        from ..plots.figures import save
+
+        fig = angles_figure(dynamic, static, args.var_r, args.var_s)
+        print(save(fig.axes[0], args.plot))
     return 0
 
 
@@ -621,6 +654,18 @@ def build_parser() -> argparse.ArgumentParser:
     av.add_argument("--store", help="store directory (default: <archive dir>/store)")
     av.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
     av.set_defaults(func=cmd_plot_avalanche)
+    co = psub.add_parser("collapse", help="a collapse case's trajectories over consecutive "
+                                          "intervals, re-run (paper Fig. 3)")
+    co.add_argument("archive")
+    co.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="select exactly one collapse case (every axis of the archive)")
+    co.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    co.add_argument("--at", type=float, action="append", metavar="T",
+                    help="start of an interval [time] (repeatable: one panel each; default 200)")
+    co.add_argument("--span", type=float, default=20.0, help="interval length [time] (20)")
+    co.add_argument("--every", type=float, default=1.0, help="trajectory sampling [time] (1)")
+    co.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    co.set_defaults(func=cmd_plot_collapse)
     hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
                                          "against the tilt angle, theta_s marked")
     hi.add_argument("archive")
@@ -700,6 +745,17 @@ def build_parser() -> argparse.ArgumentParser:
     od.add_argument("--alpha", type=float, default=0.01, help="family-wise level per cell")
     od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     od.set_defaults(func=cmd_ordering)
+
+    ag = sub.add_parser("angles", help="Theta_r (collapse) against Theta_s (tilt) of the same "
+                                       "piles: paired Wilcoxon test of Theta_r < Theta_s")
+    ag.add_argument("archive", help="the collapse archive (Theta_r: --var-r)")
+    ag.add_argument("static", help="the tilt archive of the same piles (Theta_s: --var-s)")
+    ag.add_argument("--var-r", default="slope_deg", help="dynamic angle (default slope_deg)")
+    ag.add_argument("--var-s", default="theta_s", help="static angle (default theta_s)")
+    ag.add_argument("--alpha", type=float, default=0.01, help="family-wise level (0.01)")
+    ag.add_argument("--plot", metavar="FILE", help="also the figure, one point per pile")
+    ag.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    ag.set_defaults(func=cmd_angles)
 
     cv = sub.add_parser("convergence",
                         help="does a variable converge along a refinement axis? (paired seeds)")

@@ -238,3 +238,45 @@ def avalanche_figure(fail: FailingStep, radius: float, case: str, dpi: float = 1
                fontsize=8, frameon=False)
     _fit_height(fig, ax, dpi)
     return fig
+
+
+def trajectories_figure(clips: list[Clip], dpi: float = 150.0) -> Figure:
+    """The paper's Fig. 3: a collapse at consecutive time intervals, one panel per clip
+    (``motion.collapse_window``): every element where the interval ends, coloured by how far
+    it moved over the interval [r_g] (one scale for all panels), and its trajectory over the
+    interval as a heavier line.
+
+    Args:
+        clips: the intervals, each a Clip whose reference is the pile at its start.
+        dpi: resolution the figure's size is rounded for.
+    """
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    if not clips:
+        raise PlotError("trajectories: no interval given; allowed: one or more --at")
+    fig = Figure(figsize=(WIDTH_INCHES, 2.6 * len(clips) + 0.8), dpi=dpi, layout="constrained")
+    axes = fig.subplots(len(clips), 1, squeeze=False)[:, 0]
+    vmax = max(float(c.displacement()[-1].max()) for c in clips) or 1.0
+    elements = None
+    for ax, clip in zip(axes, clips, strict=True):
+        last = clip.pos[-1]
+        elements, _ = draw_moving(ax, last, clip.walls, clip.grain_start, clip.radius,
+                                  clip.displacement()[-1], vmax)
+        paths = np.swapaxes(clip.pos, 0, 1)  # (element, frame, xy)
+        moved = clip.displacement()[-1] > 0.05
+        ax.add_collection(LineCollection(list(paths[moved]), colors="tab:red", linewidths=1.6,
+                                         zorder=4, label="trajectories"))
+        every = np.concatenate([clip.pos.reshape(-1, 2), clip.walls])
+        _finish(ax, every, clip.pos.shape[0] * clip.pos.shape[1], clip.radius)
+        hi = float(clip.pos[..., 1].max()) + 2 * clip.radius
+        ax.set_ylim(ax.get_ylim()[0], hi)
+        xs = clip.pos[..., 0][:, clip.pos[..., 1].max(axis=0) > -1]
+        ax.set_xlim(-clip.radius, max(float(xs.max()) + 4 * clip.radius, 0.0))
+        ax.set_title(f"{clip.stamps[0]} to {clip.stamps[-1].removeprefix('t = ')}: "
+                     f"trajectories (red) and |Δr| over the interval", loc="left", fontsize=8)
+    assert elements is not None
+    cb = fig.colorbar(elements, ax=list(axes), shrink=0.85, pad=0.02)
+    cb.set_label("displacement |Δr| over the interval [r_g]", fontsize=9)
+    fig.suptitle(clips[0].title, fontsize=10)
+    return fig

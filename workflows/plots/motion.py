@@ -155,6 +155,41 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
                 reference_text="t = 0")
 
 
+def collapse_window(located: Located, start: float, length: float, every: float = 1.0) -> Clip:
+    """One trajectory window of a collapse case, recomputed: ``engine.collapse`` from the stored
+    packing to ``start + length`` (not stopped at rest, no quasi-static check), the frames every
+    ``every`` from ``start``; the clip's reference is the pile at ``start`` (the paper's Fig. 3:
+    the trajectories over a short time).
+
+    Raises:
+        QueryError: not a collapse case, or a bad time.
+    """
+    spec = located.case.spec
+    if spec.protocol.name != "collapse":
+        raise QueryError(f"plot collapse: the case's protocol is '{spec.protocol.name}'; "
+                         "allowed: 'collapse'")
+    for name, v, low in (("--at", start, 0.0), ("--span", length, 1e-12)):
+        if not (math.isfinite(v) and v >= low):
+            raise QueryError(f"{name} {v!r}; allowed: a time >= {low:g} [time]")
+    dt = float(spec.run.dt)
+    step = _every_steps(every, dt) * dt
+    rerun = replace(spec.settings, windows=(float(start),), window_length=float(length),
+                    window_every=step, duration=float(start + length + step),
+                    stop_at_rest=False, stop_at_creep=False, quasi_static=False)
+    res = engine.collapse(located.packing, spec.contact, spec.run, rerun)
+    pos = res.windows[0]
+    s = located.packing.state
+    if round(start / dt) == 0:  # the engine samples after a step: t = 0 is the packing
+        pos = np.concatenate([s.pos[None, : s.n_mobile], pos], axis=0)
+    times = start + step * np.arange(pos.shape[0])
+    return Clip(pos=np.ascontiguousarray(pos, dtype=np.float64), reference=pos[0].copy(),
+                walls=collapse_walls(located.packing), grain_start=s.grain_start.copy(),
+                radius=float(spec.contact.radius),
+                stamps=tuple(f"t = {t:.4g}" for t in times),
+                title=f"collapse, {located.case.label()}", gravity_angle=0.0,
+                reference_text=f"t = {start:g}")
+
+
 def _windows_rerun(located: Located) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The case's trajectory windows from ``engine.collapse`` with its own settings."""
     spec = located.case.spec

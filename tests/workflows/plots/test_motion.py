@@ -238,3 +238,22 @@ def test_history_draws_the_moved_surface_length_against_its_threshold(tilt_archi
     (need,) = [ln for ln in ax.lines if ln.get_label() == "L*"]
     expect = min(10.0, float(case["surface_length_total"]))
     assert list(need.get_ydata()) == [expect, expect]
+
+
+def test_collapse_window_is_the_engine_collapse_from_its_start(collapse_archive, tmp_path):
+    located = locate(collapse_archive, {}, None)
+    clip = motion.collapse_window(located, 10.0, 2.0, 0.5)
+    # the archive's window at t = 10 (2 long, every 0.5) is the same trajectory
+    ds = open_archive(collapse_archive)
+    archived = np.asarray(ds["windows"].values, dtype=float).reshape(2, -1, clip.pos.shape[1], 2)
+    assert clip.n_frames == 5 and clip.stamps[0] == "t = 10"
+    assert np.allclose(clip.pos, archived[1, :5], atol=1e-12)
+    assert np.array_equal(clip.reference, clip.pos[0])
+    fig = animation.trajectories_figure([clip, motion.collapse_window(located, 12.0, 2.0, 0.5)])
+    assert len([a for a in fig.axes if a.get_title(loc="left")]) == 2
+    out = tmp_path / "fig3.png"
+    assert main(["plot", "collapse", str(collapse_archive), "--at", "10", "--at", "12",
+                 "--span", "2", "--every", "0.5", "-o", str(out)]) == 0
+    assert out.stat().st_size > 0
+    with pytest.raises(QueryError, match=r"--span -1\.0; allowed"):
+        motion.collapse_window(located, 10.0, -1.0)

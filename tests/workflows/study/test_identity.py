@@ -91,8 +91,8 @@ PAYLOADS_BEFORE = [
     ("quick.toml", 0, "3dd5fb43c3b4ba7d", "e5a8d7f65d8b4245"),
     ("quick.toml", 7, "39d299a84d32ba32", "af6fe92dc0c9a126"),
     ("quick.toml", 23, "4cd45c0780131cff", "f2e7b05b6cd53b1d"),
-    ("collapse.toml", 0, "bee3988ee46095a7", "75e5adca6ffd0461"),
-    ("collapse.toml", 17, "6292a832f0cc453a", "1e0b73ecaeb61308"),
+    ("collapse_3000.toml", 0, "bee3988ee46095a7", "75e5adca6ffd0461"),  # tests/workflows/data
+    ("collapse_3000.toml", 17, "6292a832f0cc453a", "1e0b73ecaeb61308"),
     ("packing.toml", 3, "db7a31dafbd31e79", "19040ac3f42da3a4"),
 ]
 ADDED_SINCE = (  # parameters added after 441300c, as payload paths
@@ -102,6 +102,11 @@ ADDED_SINCE = (  # parameters added after 441300c, as payload paths
     "settings.rest.prep_dt_fraction", "settings.detector.kind",
     "settings.detector.surface_displacement", "settings.detector.surface_length",
     "settings.detector.wall_margin", "settings.detector.record_all",
+    # the collapse's end of motion and flow measures (issue 20)
+    "settings.stop_at_creep", "settings.creep_after", "settings.creep_slope",
+    "settings.creep_height", "settings.creep_shift", "settings.log_start",
+    "settings.log_per_doubling", "settings.pulse_prominence", "settings.moving_speed",
+    "settings.flow_every", "settings.turn_threshold", "settings.quasi_static",
 )
 
 
@@ -124,7 +129,9 @@ def test_case_spec_payload_is_the_payload_of_before(study, index, case, stage):
     before = ("scene.prep_integrator=model",) + (
         ("protocol.mode=steps",) if study == "quick.toml" else ())
     # (and the detector then: 'fraction', the only one; its added keys are left out above)
-    c = load_study(REPO / "studies" / study, before).cases[index]
+    folder = REPO / "tests" / "workflows" / "data" if study == "collapse_3000.toml" else (
+        REPO / "studies")
+    c = load_study(folder / study, before).cases[index]
 
     def short(payload):
         return hashlib.sha256(identity.canonical_json(_without_added(payload)).encode()
