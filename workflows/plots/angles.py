@@ -52,7 +52,7 @@ def angles_figure(dynamic: Any, static: Any, var_r: str = "slope_deg", var_s: st
                            s=28)
     lim = [0.0, max(70.0, float(np.nanmax(s.values)) + 2.0)]
     ax.plot(lim, lim, color="grey", lw=0.8, ls="--", label="Theta_r = Theta_s")
-    ax.set_xlim(lim)
+    ax.set_xlim(lim[0], lim[1])
     ax.set_ylim(0.0, max(50.0, float(np.nanmax(r.values)) + 2.0))
     ax.set_xlabel("Theta_s, tilt (first motion of the surface) [degree]")
     ax.set_ylabel("Theta_r, collapse (final flank slope) [degree]")
