@@ -296,7 +296,7 @@ def cmd_plot_series(args: argparse.Namespace) -> int:
     from ..plots import figures as plots
 
     ds = select(_open(args), _where(args.where))
-    ax = plots.series(ds, args.var, args.axis, args.offset)
+    ax = plots.series(ds, args.var, args.axis, args.offset, tmax=args.tmax)
     print(_save_figure(ax, ds, args.output))
     return 0
 
@@ -636,6 +636,7 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--var", default="v_x", help="time-series variable (default v_x)")
     se.add_argument("--axis", default="aspect", help="one curve per value (default aspect)")
     se.add_argument("--offset", type=float, default=0.2, help="vertical offset between curves")
+    se.add_argument("--tmax", type=float, help="draw the series up to this time [time]")
     se.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     se.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
     se.set_defaults(func=cmd_plot_series)

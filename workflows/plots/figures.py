@@ -258,13 +258,13 @@ def save(ax: Any, path: str | Path) -> Path:
 
 def series(
     ds: Any, var: str = "v_x", axis: str = "aspect", offset: float = 0.2, time_dim: str = "time",
-    ax: Any = None,
+    ax: Any = None, tmax: float | None = None,
 ) -> Any:
     """A time series per level of ``axis``, offset vertically for clarity (paper Fig. 4).
 
     Every other axis must have been selected first (e.g. one seed). The largest level is drawn
     lowest, so with aspect 1, 2, 3 monomers are on top (offset 2 x ``offset``) as in the paper.
-    Returns the Axes.
+    ``tmax`` cuts the time axis [time]. Returns the Axes.
     """
     plt = _pyplot()
     if var not in ds.data_vars:
@@ -288,6 +288,10 @@ def series(
         shift = offset * (len(levels) - 1 - k)
         ax.plot(t, y + shift, lw=1.2 if k == 0 else 0.8,
                 label=f"{_symbol(axis)} = {lv}" + (f" (+{shift:g})" if shift else ""))
+    if tmax is not None:
+        if not (np.isfinite(tmax) and tmax > t[0]):
+            raise PlotError(f"--tmax {tmax!r}; allowed: a time after the first sample {t[0]:g}")
+        ax.set_xlim(t[0], tmax)
     ax.set_xlabel(_label(ds, time_dim))
     ax.set_ylabel(_label(ds, var))
     ax.legend(fontsize=8)

@@ -140,3 +140,16 @@ def test_a_member_of_a_zipped_axis_is_drawn_along_it_in_order():
     np.testing.assert_allclose(line.get_xdata(), [0, 1, 2])
     np.testing.assert_allclose(line.get_ydata(), [30.5, 44.5, 29.25])
     assert [t.get_text() for t in ax.get_xticklabels()] == ["705", "243", "2009"]
+
+
+def test_series_are_offset_monomers_on_top_and_cut_at_tmax():
+    # the paper's Fig. 4: monomers +2 offsets, dimers +1, trimers as they are
+    t = np.arange(0.0, 100.0)
+    v = np.stack([np.sin(t / 5.0) * (4 - a) for a in (1, 2, 3)])
+    ds = xr.Dataset({"v_x": (("aspect", "time"), v)}, coords={"aspect": [1, 2, 3], "time": t})
+    ax = plots.series(ds, offset=0.2, tmax=50.0)
+    lines = ax.get_lines()
+    assert [round(float(ln.get_ydata()[0]), 9) for ln in lines] == [0.4, 0.2, 0.0]
+    assert ax.get_xlim() == (0.0, 50.0)
+    with pytest.raises(plots.PlotError, match="--tmax"):
+        plots.series(ds, tmax=-1.0)
