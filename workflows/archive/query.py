@@ -126,8 +126,16 @@ def default_variables(ds: Any) -> list[str]:
             if da.dtype.kind == "f" and set(map(str, da.dims)) <= dims]
 
 
+def _tally(values: np.ndarray) -> str:
+    """'block:7 surface:3': each non-empty text and how often it occurs, in sorted order."""
+    vals, counts = np.unique([str(x) for x in values if str(x) != ""], return_counts=True)
+    return " ".join(f"{v}:{c}" for v, c in zip(vals, counts, strict=True))
+
+
 def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
-    """``<var>_mean``, ``<var>_std`` and ``<var>_count`` over the ``mean_over`` axes.
+    """``<var>_mean``, ``<var>_std`` and ``<var>_count`` over the ``mean_over`` axes; for a
+    text variable ``<var>_count`` (non-empty values) and ``<var>_values`` (each value and how
+    often: 'block:7 surface:3').
 
     Raises:
         QueryError: an axis or variable the archive does not have.
@@ -147,10 +155,14 @@ def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
     out = {}
     for v in variables:
         da = ds[v]
+        dims = [d for d in mean_over if d in da.dims]
         if da.dtype.kind not in "fiub":
             out[f"{v}_count"] = (da != "").sum(list(mean_over))  # text: count non-empty
+            stacked = da.stack(_cases=dims) if dims else da.expand_dims(_cases=[0])
+            out[f"{v}_values"] = xr.apply_ufunc(
+                _tally, stacked, input_core_dims=[["_cases"]], vectorize=True,
+                output_dtypes=[object])
             continue
-        dims = [d for d in mean_over if d in da.dims]
         out[f"{v}_mean"] = da.mean(dims, skipna=True, keep_attrs=True)
         n = da.notnull().sum(dims)
         std = da.std(dims, skipna=True, ddof=1, keep_attrs=True)

@@ -117,3 +117,13 @@ def test_json_writes_nan_as_null(ds):
     rows = json.loads(format_frame(query_archive(ds, mean_over=["seed"],
                                                  variables=["theta_s"]), "json"))
     assert rows[0]["theta_s_mean"] is None and rows[0]["theta_s_count"] == 0
+
+
+def test_a_text_variable_reduces_to_its_values_and_how_often():
+    styles = np.array([["block", "block", "surface", ""], ["bulk", "bulk", "bulk", "bulk"]])
+    ds = xr.Dataset({"fail_style": (("aspect", "seed"), styles)},
+                    coords={"aspect": [1, 3], "seed": np.arange(4)})
+    red = reduce(ds, ["seed"], ["fail_style"])
+    assert red.fail_style_values.sel(aspect=1).item() == "block:2 surface:1"
+    assert red.fail_style_values.sel(aspect=3).item() == "bulk:4"
+    assert red.fail_style_count.sel(aspect=1).item() == 3
