@@ -58,15 +58,52 @@ if [ -f runs/sensitivity.nc ]; then
   repose robustness runs/sensitivity.nc --where aspect=2 > $R/sensitivity_robustness.txt
   repose robustness runs/sensitivity.nc --where aspect=1 >> $R/sensitivity_robustness.txt
 fi
-if [ -f runs/collapse.nc ]; then
+if [ -f runs/collapse.nc ]; then  # issue 20: Theta_r and the flow styles
   cp runs/collapse.nc $R/collapse.nc
-  repose query runs/collapse.nc --mean-over seed slope_deg vx_std vx_pulse vx_peak_frequency > $R/collapse.txt
-  repose plot series runs/collapse.nc --where seed=0 --where preparation=lattice --offset 0.4 -o $R/fig4_vx_lattice.png
-  repose plot series runs/collapse.nc --where seed=0 --where preparation=drop --offset 0.4 -o $R/fig4_vx_drop.png
+  FLOW="slope_deg qs_slope_deg height end_reason collapse_time motion_time vx_peak pulse_count
+    pulse_amplitude pulse_interval pulse_interval_cv vx_autocorr_peak pulse_ke_share
+    moving_fraction_mean moving_fraction_max flow_speed motion_thickness surface_share
+    rotational_share turned_fraction shear_alignment displacement_correlation lattice_order"
+  repose query runs/collapse.nc --mean-over seed $FLOW > $R/collapse.txt
+  for v in slope_deg vx_peak pulse_amplitude pulse_interval_cv vx_autocorr_peak pulse_ke_share \
+      moving_fraction_mean motion_thickness surface_share rotational_share turned_fraction \
+      shear_alignment flow_speed motion_time; do
+    repose ordering runs/collapse.nc --var $v --axis aspect
+  done > $R/collapse_ordering.txt
+  k=0; for p in lattice stream slow; do
+    repose plot series runs/collapse.nc --where seed=0 --where preparation_kind=$k --offset 0.4 \
+      --tmax 4000 -o $R/fig4_vx_$p.png
+    k=$((k + 1))
+  done
+  for a in 1 2 3; do
+    repose plot collapse runs/collapse.nc --where preparation_kind=0 --where aspect=$a \
+      --where seed=0 --at 300 --at 320 --span 20 -o $R/fig3_aspect${a}_lattice.png
+  done
+fi
+if [ -f runs/collapse_theta_s.nc ]; then
+  cp runs/collapse_theta_s.nc $R/collapse_theta_s.nc
+  repose query runs/collapse_theta_s.nc --mean-over seed theta_s theta_fraction fail_style \
+    fail_thickness fail_surface_share fail_coherence fail_alignment fail_moved_fraction \
+    p_d_bulk > $R/collapse_theta_s.txt
+  repose query runs/collapse_theta_s.nc theta_s fail_style fail_thickness fail_coherence \
+    fail_alignment > $R/collapse_theta_s_cases.txt
+  if [ -f runs/collapse.nc ]; then
+    repose angles runs/collapse.nc runs/collapse_theta_s.nc --plot $R/theta_r_theta_s.png \
+      > $R/theta_r_theta_s.txt
+  fi
 fi
 if [ -f runs/smooth_floor.nc ]; then
   cp runs/smooth_floor.nc $R/smooth_floor.nc
-  repose query runs/smooth_floor.nc --mean-over seed slope_deg at_rest > $R/smooth_floor.txt
+  repose query runs/smooth_floor.nc --mean-over seed slope_deg height end_reason creep_rate \
+    height_rate collapse_time qs_status qs_slope_deg qs_height qs_moved_fraction qs_shift \
+    > $R/smooth_floor.txt
+  { for f in rough smooth; do
+      repose ordering runs/smooth_floor.nc --var slope_deg --axis aspect --where floor=$f
+      repose ordering runs/smooth_floor.nc --var qs_slope_deg --axis aspect --where floor=$f
+    done
+    repose ordering runs/smooth_floor.nc --var slope_deg --axis floor
+    repose ordering runs/smooth_floor.nc --var qs_slope_deg --axis floor; } > $R/smooth_floor_ordering.txt
+  repose plot creep runs/smooth_floor.nc --hue floor -o $R/smooth_floor_log_t.png
 fi
 if [ -f runs/convergence.nc ]; then
   cp runs/convergence.nc $R/convergence.nc

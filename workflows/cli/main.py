@@ -400,6 +400,17 @@ def cmd_plot_collapse(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_creep(args: argparse.Namespace) -> int:
+    """Slope and height against log t of every case of a collapse archive."""
+    from ..archive.query import select
+    from ..plots.creep import creep_figure
+    from ..plots.history import save_figure
+
+    ds = _open(args)
+    print(save_figure(creep_figure(select(ds, _where(args.where)), args.hue), args.output, ds))
+    return 0
+
+
 def cmd_plot_avalanche(args: argparse.Namespace) -> int:
     """The pile at Θs coloured by how far each element moved in the failing step."""
     from ..export.frames import locate
@@ -667,6 +678,13 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--every", type=float, default=1.0, help="trajectory sampling [time] (1)")
     co.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
     co.set_defaults(func=cmd_plot_collapse)
+    cr = psub.add_parser("creep", help="slope and height against log t of every collapse case "
+                                       "(one column per aspect, a colour per --hue level)")
+    cr.add_argument("archive")
+    cr.add_argument("--hue", default="floor", help="one colour per value (default floor)")
+    cr.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    cr.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
+    cr.set_defaults(func=cmd_plot_creep)
     hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
                                          "against the tilt angle, theta_s marked")
     hi.add_argument("archive")

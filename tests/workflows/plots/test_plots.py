@@ -153,3 +153,25 @@ def test_series_are_offset_monomers_on_top_and_cut_at_tmax():
     assert ax.get_xlim() == (0.0, 50.0)
     with pytest.raises(plots.PlotError, match="--tmax"):
         plots.series(ds, tmax=-1.0)
+
+
+def test_creep_figure_draws_every_case_against_its_own_log_time():
+    from workflows.plots.creep import creep_figure
+
+    t = 10.0 * 2.0 ** (np.arange(8) / 4)
+    lt = np.broadcast_to(t, (2, 3, 2, 8)).copy()
+    lt[1, :, :, -1] = np.nan  # a shorter run (NaN-padded in the archive)
+    slope = 30.0 - np.log(lt)
+    ds = xr.Dataset({"log_time": (("floor", "aspect", "seed", "log_sample"), lt),
+                     "log_slope": (("floor", "aspect", "seed", "log_sample"), slope),
+                     "log_height": (("floor", "aspect", "seed", "log_sample"), slope / 2),
+                     "arrested": (("floor", "aspect", "seed"), np.ones((2, 3, 2)))},
+                    coords={"floor": ["rough", "smooth"], "aspect": [1, 2, 3],
+                            "seed": [0, 1]})
+    fig = creep_figure(ds)
+    ax = fig.axes[0]
+    lines = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+    assert len(lines) == 4  # 2 floors x 2 seeds
+    assert fig.axes[3].get_xscale() == "log"
+    with pytest.raises(plots.PlotError, match="log_time"):
+        creep_figure(ds.drop_vars("log_time"))
