@@ -11,7 +11,7 @@ import argparse
 from types import ModuleType
 from typing import Any
 
-from . import accuracy, engine, estimate, prepare, skips, stability, study, theta
+from . import accuracy, engine, estimate, failure, prepare, skips, stability, study, theta
 
 COMMANDS: dict[str, ModuleType] = {
     "engine": engine,
@@ -22,6 +22,7 @@ COMMANDS: dict[str, ModuleType] = {
     "study": study,
     "theta": theta,
     "estimate": estimate,
+    "failure": failure,
 }
 
 
