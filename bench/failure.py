@@ -32,7 +32,7 @@ def bench_failure(seeds: int = 2, n_elements: int = 705, reps: int = 3) -> dict[
     )
 
     settings = TiltSettings()
-    piles = []
+    piles: list[dict[str, Any]] = []
     for n in (1, 2, 3):
         for method in ("lattice", "drop"):
             for seed in range(seeds):
@@ -50,10 +50,10 @@ def bench_failure(seeds: int = 2, n_elements: int = 705, reps: int = 3) -> dict[
                               "theta_s": result.theta_s, "fail_style": m["fail_style"],
                               "tilt_cpu_s": t_tilt["cpu"], "measures_cpu_s": median(times),
                               "ratio": median(times) / max(t_tilt["cpu"], 1e-12)})
+    ratios = [float(p["ratio"]) for p in piles]
     return {**provenance(), "n_elements": n_elements, "piles": piles,
-            "median_ratio": median([p["ratio"] for p in piles]),
-            "largest_ratio": max(p["ratio"] for p in piles),
-            "median_measures_cpu_s": median([p["measures_cpu_s"] for p in piles])}
+            "median_ratio": median(ratios), "largest_ratio": max(ratios),
+            "median_measures_cpu_s": median([float(p["measures_cpu_s"]) for p in piles])}
 
 
 def format_report(res: dict[str, Any]) -> str:
