@@ -71,7 +71,7 @@ if [ -f runs/collapse.nc ]; then  # issue 20: Theta_r and the flow styles
     repose ordering runs/collapse.nc --var $v --axis aspect
   done > $R/collapse_ordering.txt
   k=0; for p in lattice stream slow; do
-    repose plot series runs/collapse.nc --where seed=0 --where preparation_kind=$k --offset 0.4 \
+    repose plot series runs/collapse.nc --where seed=0 --where preparation_kind=$k --offset 0.2 \
       --tmax 4000 -o $R/fig4_vx_$p.png
     k=$((k + 1))
   done
@@ -91,6 +91,30 @@ if [ -f runs/collapse_theta_s.nc ]; then
     repose angles runs/collapse.nc runs/collapse_theta_s.nc --plot $R/theta_r_theta_s.png \
       > $R/theta_r_theta_s.txt
   fi
+  # how often a sheared block: Fisher's exact test of the 'block' share, monomers against
+  # dimers and dimers against trimers, per preparation
+  python3 - runs/collapse_theta_s.nc > $R/collapse_theta_s_fisher.txt <<'PY'
+import sys
+import numpy as np
+import xarray as xr
+from scipy.stats import fisher_exact
+ds = xr.open_dataset(sys.argv[1])
+print("fail_style = block: count of piles per shape; one-sided Fisher exact test a > b")
+for k in ds.preparation_kind.values:
+    sub = ds.sel(preparation_kind=k)
+    name = f"{sub.preparation.item()} {sub.feed.item()}"
+    counts = {}
+    for a in sub.aspect.values:
+        st = np.asarray(sub.fail_style.sel(aspect=a).values).astype(str)
+        st = st[(st != "") & (st != "nan")]
+        counts[int(a)] = (int(np.sum(st == "block")), int(st.size))
+    print(name, {a: f"{b}/{n}" for a, (b, n) in counts.items()})
+    for a, b in ((1, 2), (2, 3), (1, 3)):
+        (ba, na), (bb, nb) = counts[a], counts[b]
+        if na and nb:
+            p = fisher_exact([[ba, na - ba], [bb, nb - bb]], alternative="greater").pvalue
+            print(f"  aspect {a} > {b}: p = {p:.3g}")
+PY
 fi
 if [ -f runs/smooth_floor.nc ]; then
   cp runs/smooth_floor.nc $R/smooth_floor.nc

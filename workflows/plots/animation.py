@@ -255,8 +255,8 @@ def trajectories_figure(clips: list[Clip], dpi: float = 150.0) -> Figure:
 
     if not clips:
         raise PlotError("trajectories: no interval given; allowed: one or more --at")
-    fig = Figure(figsize=(WIDTH_INCHES, 2.6 * len(clips) + 0.8), dpi=dpi, layout="constrained")
-    axes = fig.subplots(len(clips), 1, squeeze=False)[:, 0]
+    fig = Figure(figsize=(4.0 * len(clips) + 1.4, 4.8), dpi=dpi, layout="constrained")
+    axes = fig.subplots(1, len(clips), squeeze=False)[0]
     vmax = max(float(c.displacement()[-1].max()) for c in clips) or 1.0
     elements = None
     for ax, clip in zip(axes, clips, strict=True):
@@ -273,10 +273,11 @@ def trajectories_figure(clips: list[Clip], dpi: float = 150.0) -> Figure:
         ax.set_ylim(ax.get_ylim()[0], hi)
         xs = clip.pos[..., 0][:, clip.pos[..., 1].max(axis=0) > -1]
         ax.set_xlim(-clip.radius, max(float(xs.max()) + 4 * clip.radius, 0.0))
-        ax.set_title(f"{clip.stamps[0]} to {clip.stamps[-1].removeprefix('t = ')}: "
-                     f"trajectories (red) and |Δr| over the interval", loc="left", fontsize=8)
+        ax.set_title(f"{clip.stamps[0]} to {clip.stamps[-1].removeprefix('t = ')}",
+                     loc="left", fontsize=9)
     assert elements is not None
     cb = fig.colorbar(elements, ax=list(axes), shrink=0.85, pad=0.02)
     cb.set_label("displacement |Δr| over the interval [r_g]", fontsize=9)
-    fig.suptitle(clips[0].title, fontsize=10)
+    fig.suptitle(f"{clips[0].title}\ntrajectories over each interval (red lines), colour: "
+                 "how far each element moved in it", fontsize=9)
     return fig
