@@ -88,7 +88,8 @@ if [ -f runs/collapse_theta_s.nc ]; then
   repose query runs/collapse_theta_s.nc theta_s fail_style fail_thickness fail_coherence \
     fail_alignment > $R/collapse_theta_s_cases.txt
   if [ -f runs/collapse.nc ]; then
-    repose angles runs/collapse.nc runs/collapse_theta_s.nc --plot $R/theta_r_theta_s.png \
+    repose angles runs/collapse.nc runs/collapse_theta_s.nc --pool preparation_kind \
+      --plot $R/theta_r_theta_s.png \
       > $R/theta_r_theta_s.txt
   fi
   # how often a sheared block: Fisher's exact test of the 'block' share, monomers against

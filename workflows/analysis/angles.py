@@ -5,9 +5,12 @@ Contract: ``paired_angles(dynamic, static)`` lays a collapse archive's final slo
 values: a collapse study and a tilt study of the same packings, e.g. studies/collapse.toml and
 studies/collapse_theta_s.toml, whose cases share their stage), and tests per cell over the seeds
 "Θr < Θs" (what experiments find) with a one-sided Wilcoxon signed-rank test on the paired
-differences (scipy.stats.wilcoxon, exact for small samples). A pile that held to the tilt's
-largest angle has no Θs; its last held angle (``theta_stable``, where ``found`` = 0) is taken as
-a lower bound, which can only weaken the test of Θr < Θs, and is counted (``n_held``).
+differences (scipy.stats.wilcoxon, exact for small samples), and the opposite direction; with
+``pool`` other axes (the preparations) are pooled with the seeds. The smallest p of n pairs is
+2^-n (0.016 for 6): a verdict per cell of a few seeds needs the pooled test. A pile that held
+to the tilt's largest angle has no Θs; its last held angle (``theta_stable``, where ``found`` =
+0) is taken as a lower bound, which can only weaken the test of Θr < Θs, and is counted
+(``n_held``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class AnglePair:
         mean_diff, std_diff: Θr - Θs over the piles [degree].
         below: fraction of the piles with Θr < Θs.
         p_less: one-sided Wilcoxon signed-rank p of "Θr < Θs" (nan with fewer than 2 pairs).
+        p_greater: the same of "Θr > Θs" (what the model may do instead).
     """
 
     cell: dict[str, Any]
@@ -48,6 +52,7 @@ class AnglePair:
     std_diff: float
     below: float
     p_less: float
+    p_greater: float
 
 
 def _std(x: np.ndarray) -> float:
@@ -65,9 +70,11 @@ def static_angles(static: Any, var_s: str = "theta_s") -> tuple[Any, Any]:
 
 
 def paired_angles(dynamic: Any, static: Any, var_r: str = "slope_deg",
-                  var_s: str = "theta_s", seed_dim: str = "seed") -> list[AnglePair]:
+                  var_s: str = "theta_s", seed_dim: str = "seed",
+                  pool: tuple[str, ...] = ()) -> list[AnglePair]:
     """Θr of ``dynamic`` against Θs of ``static`` per cell of their shared grid (module
-    docstring).
+    docstring); the axes in ``pool`` are pooled with the seeds (e.g. the preparations, for a
+    verdict per grain shape over every pile).
 
     Raises:
         QueryError: a variable is missing, or the archives share no cell or no seed axis.
@@ -86,7 +93,8 @@ def paired_angles(dynamic: Any, static: Any, var_r: str = "slope_deg",
         raise QueryError("angles: the two archives share no grid cell (the same axes and values "
                          f"are needed); dynamic: {dict(dynamic.sizes)}, static: "
                          f"{dict(static.sizes)}")
-    others = [str(d) for d in r.dims if d != seed_dim]
+    samples = (seed_dim, *pool)
+    others = [str(d) for d in r.dims if d not in samples]
     out: list[AnglePair] = []
     for idx in itertools.product(*[range(r.sizes[d]) for d in others]):
         sel = dict(zip(others, idx, strict=True))
@@ -97,15 +105,16 @@ def paired_angles(dynamic: Any, static: Any, var_r: str = "slope_deg",
         ok = np.isfinite(a) & np.isfinite(b)
         a, b, h = a[ok], b[ok], h[ok]
         d = a - b
-        p = math.nan
+        p = q = math.nan
         if d.size >= 2 and np.any(d != 0):
             p = float(wilcoxon(d, alternative="less").pvalue)
+            q = float(wilcoxon(d, alternative="greater").pvalue)
         out.append(AnglePair(
             cell=cell, n=int(d.size), n_held=int(h.sum()),
             mean_r=float(a.mean()) if a.size else math.nan, std_r=_std(a),
             mean_s=float(b.mean()) if b.size else math.nan, std_s=_std(b),
             mean_diff=float(d.mean()) if d.size else math.nan, std_diff=_std(d),
-            below=float(np.mean(d < 0)) if d.size else math.nan, p_less=p,
+            below=float(np.mean(d < 0)) if d.size else math.nan, p_less=p, p_greater=q,
         ))
     return out
 
@@ -129,11 +138,12 @@ def format_angles(pairs: list[AnglePair], alpha: float = 0.01) -> str:
              f"(confident: p < {alpha:g} / {len(pairs)} cells = {level:.2g}; held: piles that "
              "held to the tilt's largest angle, Theta_s = its last held angle, a lower bound)",
              f"{'cell':<44} {'n':>3} {'held':>4} {'Theta_r':>13} {'Theta_s':>13} "
-             f"{'r - s':>13} {'r<s':>5} {'p(r<s)':>9}  confident"]
+             f"{'r - s':>13} {'r<s':>5} {'p(r<s)':>9} {'p(r>s)':>9}  r<s confident"]
     for c in pairs:
         cell = ", ".join(f"{k}={v}" for k, v in c.cell.items()) or "all"
         lines.append(
             f"{cell:<44} {c.n:>3} {c.n_held:>4} {c.mean_r:>6.2f}±{c.std_r:<6.2f} "
             f"{c.mean_s:>6.2f}±{c.std_s:<6.2f} {c.mean_diff:>6.2f}±{c.std_diff:<6.2f} "
-            f"{c.below:>5.2f} {c.p_less:>9.2g}  {'yes' if c.p_less < level else 'no'}")
+            f"{c.below:>5.2f} {c.p_less:>9.2g} {c.p_greater:>9.2g}  "
+            f"{'yes' if c.p_less < level else 'no'}")
     return "\n".join(lines)

@@ -496,6 +496,10 @@ def cmd_angles(args: argparse.Namespace) -> int:
     dynamic = select(_open(args), _where(args.where))
     static = select(open_archive(args.static), _where(args.where))
     print(format_angles(paired_angles(dynamic, static, args.var_r, args.var_s), args.alpha))
+    if args.pool:
+        print(f"\npooled over {', '.join(args.pool)} and the seeds:")
+        print(format_angles(paired_angles(dynamic, static, args.var_r, args.var_s,
+                                          pool=tuple(args.pool)), args.alpha))
     if args.plot:
         from ..plots.angles import angles_figure
         from ..plots.figures import save
@@ -773,6 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--var-s", default="theta_s", help="static angle (default theta_s)")
     ag.add_argument("--alpha", type=float, default=0.01, help="family-wise level (0.01)")
     ag.add_argument("--plot", metavar="FILE", help="also the figure, one point per pile")
+    ag.add_argument("--pool", action="append", metavar="AXIS",
+                    help="also the test with this axis pooled with the seeds (repeatable)")
     ag.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     ag.set_defaults(func=cmd_angles)
 

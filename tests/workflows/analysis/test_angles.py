@@ -35,7 +35,11 @@ def test_a_dynamic_angle_below_the_static_one_is_found_pile_by_pile():
     for p in pairs:
         assert p.n == 10 and p.n_held == 0 and p.below == 1.0
         assert p.mean_diff == pytest.approx(-3.0, abs=1.0) and p.p_less < 1e-3
+        assert p.p_greater > 0.99
     assert "yes" in format_angles(pairs)
+    # the preparations pooled with the seeds: one cell of 20 pairs
+    (pooled,) = paired_angles(dyn, stat, pool=("kind",))
+    assert pooled.cell == {} and pooled.n == 20 and pooled.p_less < 1e-5
 
 
 def test_no_difference_gives_no_verdict():
