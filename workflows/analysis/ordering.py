@@ -119,8 +119,9 @@ def format_ordering(comparisons: list[Comparison], largest: dict[str, Any], var:
         if c.mean_a <= c.mean_b and not c.confident:
             continue  # print each pair once, in the direction of the larger mean
         lines.append(
-            f"{cell:<28} {c.a!s:>6} {c.b!s:>6} {c.mean_a:>8.2f}±{c.std_a:<7.2f} "
-            f"{c.mean_b:>8.2f}±{c.std_b:<7.2f} {c.n_a:>2}/{c.n_b:<2} {c.p_greater:>9.2g}  "
+            # significant digits, not decimals: flow measures per element are ~1e-4
+            f"{cell:<28} {c.a!s:>6} {c.b!s:>6} {c.mean_a:>8.4g}±{c.std_a:<7.3g} "
+            f"{c.mean_b:>8.4g}±{c.std_b:<7.3g} {c.n_a:>2}/{c.n_b:<2} {c.p_greater:>9.2g}  "
             f"{'yes' if c.confident else 'no'}"
         )
     short = {", ".join(f"{k}={v}" for k, v in c.cell.items()) or "all"

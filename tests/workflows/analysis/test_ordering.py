@@ -42,3 +42,12 @@ def test_failed_cases_are_left_out_and_other_axes_are_cells():
 def test_unknown_names_are_refused():
     with pytest.raises(ValueError, match="allowed"):
         ordering(_ds({1: 1.0, 2: 2.0}, 1.0), var="p_x")
+
+
+def test_small_values_are_printed_with_their_digits():
+    # flow measures per element are ~1e-4 [length/time]: a fixed two decimals printed 0.00±0.00
+    comps, largest = ordering(_ds({1: 2.25e-4, 2: 1.71e-4, 3: 1.56e-4}, spread=1e-5))
+    text = format_ordering(comps, largest, "theta_s", "aspect")
+    assert "0.00±" not in text
+    top = next(c for c in comps if c.a == 1 and c.b == 3)
+    assert f"{top.mean_a:.4g}±{top.std_a:.3g}" in text
