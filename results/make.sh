@@ -70,7 +70,8 @@ if [ -f runs/collapse.nc ]; then  # issue 20: Theta_r and the flow styles
       shear_alignment flow_speed motion_time; do
     repose ordering runs/collapse.nc --var $v --axis aspect
   done > $R/collapse_ordering.txt
-  k=0; for p in lattice stream slow; do
+  # the archive holds lattice and stream drops (preparation_kind 0, 1; the slow drops not run)
+  k=0; for p in lattice stream; do
     repose plot series runs/collapse.nc --where seed=0 --where preparation_kind=$k --offset 0.2 \
       --tmax 4000 -o $R/fig4_vx_$p.png
     k=$((k + 1))
@@ -115,6 +116,34 @@ for k in ds.preparation_kind.values:
         if na and nb:
             p = fisher_exact([[ba, na - ba], [bb, nb - bb]], alternative="greater").pvalue
             print(f"  aspect {a} > {b}: p = {p:.3g}")
+PY
+fi
+if [ -f runs/collapse_theta_s.nc ]; then  # a displacement picture per failure style (re-run)
+  for c in "0 1 0 block" "0 2 0 block" "0 2 4 surface" "1 2 5 bulk"; do
+    set -- $c
+    repose plot avalanche runs/collapse_theta_s.nc --where preparation_kind=$1 --where aspect=$2 \
+      --where seed=$3 -o $R/fail_aspect$2_kind$1_seed$3_$4.png
+  done
+fi
+if [ -f runs/table1_failure.nc ]; then  # how often ordered dimers fail by a block, 20 seeds
+  cp runs/table1_failure.nc $R/table1_failure.nc
+  repose query runs/table1_failure.nc --mean-over seed theta_s fail_style fail_thickness \
+    fail_coherence fail_alignment > $R/table1_failure.txt
+  repose query runs/table1_failure.nc theta_s fail_style fail_thickness fail_coherence \
+    fail_alignment >> $R/table1_failure.txt
+  python3 - runs/table1_failure.nc >> $R/table1_failure.txt <<'PY'
+import sys
+import numpy as np
+import xarray as xr
+from scipy.stats import binomtest
+ds = xr.open_dataset(sys.argv[1])
+for a in ds.aspect.values:
+    st = np.asarray(ds.fail_style.sel(aspect=a).values).astype(str).ravel()
+    st = st[(st != "") & (st != "nan")]
+    k = int(np.sum(st == "block"))
+    ci = binomtest(k, st.size).proportion_ci(0.95, method="exact")
+    print(f"aspect {a}: fail_style = block in {k} of {st.size} piles, "
+          f"{k / st.size:.2f} (95 % Clopper-Pearson {ci.low:.2f}-{ci.high:.2f})")
 PY
 fi
 if [ -f runs/smooth_floor.nc ]; then
