@@ -15,6 +15,7 @@ from . import (
     accuracy,
     engine,
     estimate,
+    failure,
     history,
     minimizer,
     prepare,
@@ -37,6 +38,7 @@ COMMANDS: dict[str, ModuleType] = {
     "sleep": sleep,
     "estimate": estimate,
     "history": history,
+    "failure": failure,
 }
 
 

@@ -27,12 +27,15 @@ from .stability import check_dt, critical_dt, pair_contact, tangential_decay_rat
 from .state import State, build_state
 from .tilting import (
     TILT_MODES,
+    TiltFailureResult,
     TiltResult,
     TiltSettings,
     TiltStates,
     check_quasi_static,
     check_tilt,
+    failure_measures,
     tilt,
+    tilt_failure,
     tilt_run,
 )
 
@@ -65,6 +68,7 @@ __all__ = [
     "State",
     "Status",
     "StepTooLarge",
+    "TiltFailureResult",
     "TiltResult",
     "TiltSettings",
     "TiltStates",
@@ -78,6 +82,7 @@ __all__ = [
     "check_tilt",
     "collapse",
     "critical_dt",
+    "failure_measures",
     "flank_slope",
     "linear_nmer",
     "minimize",
@@ -88,6 +93,7 @@ __all__ = [
     "surface_profile",
     "tangential_decay_rate",
     "tilt",
+    "tilt_failure",
     "tilt_run",
     "wall_contact",
     "wall_elements",

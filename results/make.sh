@@ -58,15 +58,106 @@ if [ -f runs/sensitivity.nc ]; then
   repose robustness runs/sensitivity.nc --where aspect=2 > $R/sensitivity_robustness.txt
   repose robustness runs/sensitivity.nc --where aspect=1 >> $R/sensitivity_robustness.txt
 fi
-if [ -f runs/collapse.nc ]; then
+if [ -f runs/collapse.nc ]; then  # issue 20: Theta_r and the flow styles
   cp runs/collapse.nc $R/collapse.nc
-  repose query runs/collapse.nc --mean-over seed slope_deg vx_std vx_pulse vx_peak_frequency > $R/collapse.txt
-  repose plot series runs/collapse.nc --where seed=0 --where preparation=lattice --offset 0.4 -o $R/fig4_vx_lattice.png
-  repose plot series runs/collapse.nc --where seed=0 --where preparation=drop --offset 0.4 -o $R/fig4_vx_drop.png
+  FLOW="slope_deg qs_slope_deg height end_reason collapse_time motion_time vx_peak pulse_count
+    pulse_amplitude pulse_interval pulse_interval_cv vx_autocorr_peak pulse_ke_share
+    moving_fraction_mean moving_fraction_max flow_speed motion_thickness surface_share
+    rotational_share turned_fraction shear_alignment displacement_correlation lattice_order"
+  repose query runs/collapse.nc --mean-over seed $FLOW > $R/collapse.txt
+  for v in slope_deg vx_peak pulse_amplitude pulse_interval_cv vx_autocorr_peak pulse_ke_share \
+      moving_fraction_mean motion_thickness surface_share rotational_share turned_fraction \
+      shear_alignment flow_speed motion_time; do
+    repose ordering runs/collapse.nc --var $v --axis aspect
+  done > $R/collapse_ordering.txt
+  # the archive holds lattice and stream drops (preparation_kind 0, 1; the slow drops not run)
+  k=0; for p in lattice stream; do
+    repose plot series runs/collapse.nc --where seed=0 --where preparation_kind=$k --offset 0.2 \
+      --tmax 4000 -o $R/fig4_vx_$p.png
+    k=$((k + 1))
+  done
+  for a in 1 2 3; do
+    repose plot collapse runs/collapse.nc --where preparation_kind=0 --where aspect=$a \
+      --where seed=0 --at 300 --at 320 --span 20 -o $R/fig3_aspect${a}_lattice.png
+  done
+fi
+if [ -f runs/collapse_theta_s.nc ]; then
+  cp runs/collapse_theta_s.nc $R/collapse_theta_s.nc
+  repose query runs/collapse_theta_s.nc --mean-over seed theta_s theta_fraction fail_style \
+    fail_thickness fail_surface_share fail_coherence fail_alignment fail_moved_fraction \
+    p_d_bulk > $R/collapse_theta_s.txt
+  repose query runs/collapse_theta_s.nc theta_s fail_style fail_thickness fail_coherence \
+    fail_alignment > $R/collapse_theta_s_cases.txt
+  if [ -f runs/collapse.nc ]; then
+    repose angles runs/collapse.nc runs/collapse_theta_s.nc --pool preparation_kind \
+      --plot $R/theta_r_theta_s.png \
+      > $R/theta_r_theta_s.txt
+  fi
+  # how often a sheared block: Fisher's exact test of the 'block' share, monomers against
+  # dimers and dimers against trimers, per preparation
+  python3 - runs/collapse_theta_s.nc > $R/collapse_theta_s_fisher.txt <<'PY'
+import sys
+import numpy as np
+import xarray as xr
+from scipy.stats import fisher_exact
+ds = xr.open_dataset(sys.argv[1])
+print("fail_style = block: count of piles per shape; one-sided Fisher exact test a > b")
+for k in ds.preparation_kind.values:
+    sub = ds.sel(preparation_kind=k)
+    name = f"{sub.preparation.item()} {sub.feed.item()}"
+    counts = {}
+    for a in sub.aspect.values:
+        st = np.asarray(sub.fail_style.sel(aspect=a).values).astype(str)
+        st = st[(st != "") & (st != "nan")]
+        counts[int(a)] = (int(np.sum(st == "block")), int(st.size))
+    print(name, {a: f"{b}/{n}" for a, (b, n) in counts.items()})
+    for a, b in ((1, 2), (2, 3), (1, 3)):
+        (ba, na), (bb, nb) = counts[a], counts[b]
+        if na and nb:
+            p = fisher_exact([[ba, na - ba], [bb, nb - bb]], alternative="greater").pvalue
+            print(f"  aspect {a} > {b}: p = {p:.3g}")
+PY
+fi
+if [ -f runs/collapse_theta_s.nc ]; then  # a displacement picture per failure style (re-run)
+  for c in "0 1 0 block" "0 2 0 block" "0 2 4 surface" "1 2 5 bulk"; do
+    set -- $c
+    repose plot avalanche runs/collapse_theta_s.nc --where preparation_kind=$1 --where aspect=$2 \
+      --where seed=$3 -o $R/fail_aspect$2_kind$1_seed$3_$4.png
+  done
+fi
+if [ -f runs/table1_failure.nc ]; then  # how often ordered dimers fail by a block, 20 seeds
+  cp runs/table1_failure.nc $R/table1_failure.nc
+  repose query runs/table1_failure.nc --mean-over seed theta_s fail_style fail_thickness \
+    fail_coherence fail_alignment > $R/table1_failure.txt
+  repose query runs/table1_failure.nc theta_s fail_style fail_thickness fail_coherence \
+    fail_alignment >> $R/table1_failure.txt
+  python3 - runs/table1_failure.nc >> $R/table1_failure.txt <<'PY'
+import sys
+import numpy as np
+import xarray as xr
+from scipy.stats import binomtest
+ds = xr.open_dataset(sys.argv[1])
+for a in ds.aspect.values:
+    st = np.asarray(ds.fail_style.sel(aspect=a).values).astype(str).ravel()
+    st = st[(st != "") & (st != "nan")]
+    k = int(np.sum(st == "block"))
+    ci = binomtest(k, st.size).proportion_ci(0.95, method="exact")
+    print(f"aspect {a}: fail_style = block in {k} of {st.size} piles, "
+          f"{k / st.size:.2f} (95 % Clopper-Pearson {ci.low:.2f}-{ci.high:.2f})")
+PY
 fi
 if [ -f runs/smooth_floor.nc ]; then
   cp runs/smooth_floor.nc $R/smooth_floor.nc
-  repose query runs/smooth_floor.nc --mean-over seed slope_deg at_rest > $R/smooth_floor.txt
+  repose query runs/smooth_floor.nc --mean-over seed slope_deg height end_reason creep_rate \
+    height_rate collapse_time qs_status qs_slope_deg qs_height qs_moved_fraction qs_shift \
+    > $R/smooth_floor.txt
+  { for f in rough smooth; do
+      repose ordering runs/smooth_floor.nc --var slope_deg --axis aspect --where floor=$f
+      repose ordering runs/smooth_floor.nc --var qs_slope_deg --axis aspect --where floor=$f
+    done
+    repose ordering runs/smooth_floor.nc --var slope_deg --axis floor
+    repose ordering runs/smooth_floor.nc --var qs_slope_deg --axis floor; } > $R/smooth_floor_ordering.txt
+  repose plot creep runs/smooth_floor.nc --hue floor -o $R/smooth_floor_log_t.png
 fi
 if [ -f runs/convergence.nc ]; then
   cp runs/convergence.nc $R/convergence.nc

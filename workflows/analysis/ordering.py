@@ -131,7 +131,7 @@ def _rank(c: Comparison, b: bool = False) -> tuple[float, float]:
 
 def _mean(mean: float, std: float, held: int) -> str:
     """'mean±std' of the found values, and how many held (> max_angle), 16+ wide."""
-    text = f"{mean:>8.2f}±{std:<7.2f}" if math.isfinite(mean) else f"{'-':>8} {'':<7}"
+    text = f"{mean:>8.4g}±{std:<7.3g}" if math.isfinite(mean) else f"{'-':>8} {'':<7}"
     return text + (f" +{held} held" if held else "")
 
 
@@ -154,6 +154,7 @@ def format_ordering(comparisons: list[Comparison], largest: dict[str, Any], var:
         if _rank(c) <= _rank(c, b=True) and not c.confident:
             continue  # print each pair once, in the direction of the larger values
         lines.append(
+            # significant digits, not decimals: flow measures per element are ~1e-4
             f"{cell:<28} {c.a!s:>6} {c.b!s:>6} {_mean(c.mean_a, c.std_a, c.held_a)} "
             f"{_mean(c.mean_b, c.std_b, c.held_b)} {c.n_a:>2}/{c.n_b:<2} {c.p_greater:>9.2g}  "
             f"{'yes' if c.confident else 'no'}"

@@ -153,3 +153,38 @@ def test_a_member_of_a_zipped_axis_is_drawn_along_it_in_order():
     np.testing.assert_allclose(line.get_xdata(), [0, 1, 2])
     np.testing.assert_allclose(line.get_ydata(), [30.5, 44.5, 29.25])
     assert [t.get_text() for t in ax.get_xticklabels()] == ["705", "243", "2009"]
+
+
+def test_series_are_offset_monomers_on_top_and_cut_at_tmax():
+    # the paper's Fig. 4: monomers +2 offsets, dimers +1, trimers as they are
+    t = np.arange(0.0, 100.0)
+    v = np.stack([np.sin(t / 5.0) * (4 - a) for a in (1, 2, 3)])
+    ds = xr.Dataset({"v_x": (("aspect", "time"), v)}, coords={"aspect": [1, 2, 3], "time": t})
+    ax = plots.series(ds, offset=0.2, tmax=50.0)
+    lines = ax.get_lines()
+    assert [round(float(ln.get_ydata()[0]), 9) for ln in lines] == [0.4, 0.2, 0.0]
+    assert ax.get_xlim() == (0.0, 50.0)
+    with pytest.raises(plots.PlotError, match="--tmax"):
+        plots.series(ds, tmax=-1.0)
+
+
+def test_creep_figure_draws_every_case_against_its_own_log_time():
+    from workflows.plots.creep import creep_figure
+
+    t = 10.0 * 2.0 ** (np.arange(8) / 4)
+    lt = np.broadcast_to(t, (2, 3, 2, 8)).copy()
+    lt[1, :, :, -1] = np.nan  # a shorter run (NaN-padded in the archive)
+    slope = 30.0 - np.log(lt)
+    ds = xr.Dataset({"log_time": (("floor", "aspect", "seed", "log_sample"), lt),
+                     "log_slope": (("floor", "aspect", "seed", "log_sample"), slope),
+                     "log_height": (("floor", "aspect", "seed", "log_sample"), slope / 2),
+                     "arrested": (("floor", "aspect", "seed"), np.ones((2, 3, 2)))},
+                    coords={"floor": ["rough", "smooth"], "aspect": [1, 2, 3],
+                            "seed": [0, 1]})
+    fig = creep_figure(ds)
+    ax = fig.axes[0]
+    lines = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+    assert len(lines) == 4  # 2 floors x 2 seeds
+    assert fig.axes[3].get_xscale() == "log"
+    with pytest.raises(plots.PlotError, match="log_time"):
+        creep_figure(ds.drop_vars("log_time"))
