@@ -217,7 +217,7 @@ def collapse_vx(packing: Any, integrator: str, dt: float, t_end: float,
     if prime:
         state.step = 0
     pk = Packing(state=state, box=packing.box, shape=packing.shape, seed=packing.seed,
-                 info=packing.info)
+                 info=packing.info, contact=packing.contact)
     r = collapse(pk, ContactParams(), RunParams(dt=dt, integrator=cast("Integrator", integrator)),
                  CollapseSettings(duration=t_end, sample_every=SAMPLE_COLLAPSE, windows=(),
                                   stop_at_rest=False))
@@ -457,7 +457,7 @@ def drop_task(shape: str, dt: float, seed: int, dtheta: float, n_elements: int) 
     with cpu_timer() as t:
         pk = theta_packing(shape, "drop", seed, n_elements, dt, "euler")
     th, cpu, _ = theta_s(pk, "euler", dt, dtheta, 70.0)
-    values, _ = structure_variables(pk, RADIUS)
+    values, _ = structure_variables(pk)
     return {"shape": shape, "dt": dt, "seed": seed, "theta_s": th, "p_d": values.get("p_d"),
             "top_height": float(pk.info.top_height), "cpu_s": t["cpu"] + cpu}
 

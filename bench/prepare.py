@@ -98,7 +98,7 @@ def run_pile(n: int, seed: int, scheme: str) -> dict[str, Any]:
     with cpu_timer() as t_prep:
         pk = prepare(Box(width=BOX[0], height=BOX[1]), linear_nmer(n, 2.0 * contact.radius),
                      contact, model, settings, seed=seed)
-    values, _meta = structure_variables(pk, contact.radius)
+    values, _meta = structure_variables(pk)
     with cpu_timer() as t_tilt:
         res = tilt(pk, contact, model, TiltSettings(mode="steps", step=0.5,
                                                     detector=reference_detector()))

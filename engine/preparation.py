@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 import time as _time
 import typing
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -187,13 +187,21 @@ class PrepareInfo:
 
 @dataclass(eq=False)
 class Packing:
-    """A prepared pile: its state, the box, the grain shape, the seed and what it cost."""
+    """A prepared pile: its state, the box, the grain shape, the seed, what it cost and the
+    contact law it was made with (``contact.radius`` is the element radius r_g of its
+    geometry: analyses and pictures of the packing read it from here)."""
 
     state: State
     box: Box
     shape: Shape
     seed: int
     info: PrepareInfo
+    contact: ContactParams
+
+    @property
+    def radius(self) -> float:
+        """The element radius r_g the packing was made with [length]."""
+        return self.contact.radius
 
     def to_arrays(self) -> dict[str, np.ndarray | float | int | str]:
         """Everything needed to continue exactly (state, box, shape, seed, info) as plain data."""
@@ -207,6 +215,8 @@ class Packing:
         out["seed"] = int(self.seed)
         for k, v in self.info.__dict__.items():
             out[f"info.{k}"] = v
+        for k, v in self.contact.__dict__.items():
+            out[f"contact.{k}"] = v
         return out
 
     @classmethod
@@ -233,7 +243,17 @@ class Packing:
         info_args: dict[str, Any] = {k: (int(v) if types[k] == "int" else float(v))
                                      for k, v in info_kw.items()}
         info = PrepareInfo(**info_args)
-        return cls(state=state, box=box, shape=shape, seed=int(data["seed"]), info=info)
+        if "contact.radius" not in data:
+            raise ValueError("Packing.from_arrays: no contact.radius (arrays written before a "
+                             "packing carried its contact law); allowed: Packing.to_arrays()")
+        # each value cast to its field's type (float, bool or a choice's str), that of the
+        # default value: a netCDF file gives back numpy scalars
+        default = ContactParams()
+        contact = ContactParams(**{
+            f.name: type(getattr(default, f.name))(data[f"contact.{f.name}"])
+            for f in fields(ContactParams) if f"contact.{f.name}" in data})
+        return cls(state=state, box=box, shape=shape, seed=int(data["seed"]), info=info,
+                   contact=contact)
 
 
 # ----------------------------------------------------------------------------- lattice
@@ -444,7 +464,7 @@ def _finish(
         max_speed=sim.max_speed(),
         ke_per_element=sim.kinetic_per_element(),
     )
-    return Packing(state=s, box=box, shape=shape, seed=int(seed), info=info)
+    return Packing(state=s, box=box, shape=shape, seed=int(seed), info=info, contact=sim.contact)
 
 
 # ------------------------------------------------------------------------------ prepare

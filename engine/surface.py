@@ -3,8 +3,8 @@
 Plain arrays in (element centres, mobile elements first, then immobile wall elements), frozen
 results out; numpy and scipy only. The tilt protocol's surface detector (engine.tilting) and the
 structure analysis of the workflows (P_d, psi6: workflows/analysis/structure.py) share these
-rules, so "surface" means one thing everywhere. Lengths in [length]; r_g = 0.4 by default,
-lattice spacing a = 2 r_g.
+rules, so "surface" means one thing everywhere. Lengths in [length]; r_g is always given (the
+packing's ``Packing.radius``, no default here), lattice spacing a = 2 r_g.
 
 Triangulation.
     ``scipy.spatial.Delaunay`` of ALL element centres, wall elements included, so that an
@@ -45,7 +45,6 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay
 
-R_G = 0.4
 BOND_FACTOR = 1.5
 MAX_HOLE_CELLS = 10.0
 
@@ -95,7 +94,7 @@ class DelaunayGraph:
 
 
 def delaunay_neighbors(
-    pos: ArrayLike, r_g: float = R_G, bond_factor: float = BOND_FACTOR
+    pos: ArrayLike, r_g: float, bond_factor: float = BOND_FACTOR
 ) -> DelaunayGraph:
     """Triangulate all element centres and keep the edges that are bonds (module docstring).
 
@@ -163,7 +162,7 @@ def free_surface(
     pos: ArrayLike,
     graph: DelaunayGraph,
     n_mobile: int,
-    r_g: float = R_G,
+    r_g: float,
     max_hole_cells: float = MAX_HOLE_CELLS,
     planes: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:

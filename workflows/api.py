@@ -447,8 +447,7 @@ def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
 
     from engine import Packing
 
-    from .analysis.structure import analyze_structure
-    from .archive.dataset import base_parameter
+    from .analysis.structure import analyze_packing
     from .archive.query import QueryError, select
     from .execution.packings import load_packing, packing_path
     from .plots.figures import case_text
@@ -466,11 +465,7 @@ def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
         store = Path(source).parent / "store"
     packing = Packing.from_arrays(
         load_packing(packing_path(Path(store) / "packings", stages[0])).arrays or {})
-    s = packing.state
-    radius = (float(np.asarray(ds["radius"].values).ravel()[0]) if "radius" in ds.coords
-              else float(base_parameter(ds, "model.radius", 0.4)))
-    return CasePacking(packing, analyze_structure(s.pos, s.grain_of, s.grain_start,
-                                                  planes=s.planes), radius, case_text(ds))
+    return CasePacking(packing, analyze_packing(packing), packing.radius, case_text(ds))
 
 
 def plot_packing(archive: Any, where: Mapping[str, Any] | None = None, *,

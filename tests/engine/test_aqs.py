@@ -53,7 +53,7 @@ def _pocket(s: float) -> Packing:
     walls, wid = wall_elements(box, R_G)
     state = build_state([MONOMER], np.array([[4.5 * s, floor_level(box, R_G)]]), np.zeros(1),
                         walls, wid, 1.0, R_G)
-    return Packing(state, box, MONOMER, 0, None)
+    return Packing(state, box, MONOMER, 0, None, ContactParams())
 
 
 @pytest.mark.parametrize("s", [0.48, 0.64, 0.8])

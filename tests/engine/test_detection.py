@@ -16,6 +16,7 @@ import pytest
 
 from engine import (
     Box,
+    ContactParams,
     Detectors,
     DetectorSettings,
     Packing,
@@ -148,7 +149,8 @@ def test_default_detector_reads_the_pocket_angle():
     walls, wid = wall_elements(box, R_G)
     state = build_state([MONOMER], np.array([[4.4, floor_level(box, R_G)]]), np.zeros(1), walls,
                         wid, 1.0, R_G)
-    res = tilt(Packing(state, box, MONOMER, 0, None), settings=TiltSettings(max_angle=40.0))
+    res = tilt(Packing(state, box, MONOMER, 0, None, ContactParams()),
+               settings=TiltSettings(max_angle=40.0))
     assert res.reason == "displacement" and res.theta_s == res.theta_surface
     assert res.theta_stable <= 30.005 <= res.theta_s
     assert res.theta_s - res.theta_stable <= 0.1

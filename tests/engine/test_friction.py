@@ -76,7 +76,7 @@ def _flat() -> Packing:
     walls, wid = wall_elements(box, R_G)
     state = build_state([MONOMER], np.array([[4.0, floor_level(box, R_G)]]), np.zeros(1), walls,
                         wid, 1.0, R_G, wall_planes(box))
-    return Packing(state, box, MONOMER, 0, None)
+    return Packing(state, box, MONOMER, 0, None, ContactParams())
 
 
 def _pocket(s: float = 0.8) -> Packing:
@@ -85,7 +85,7 @@ def _pocket(s: float = 0.8) -> Packing:
     walls, wid = wall_elements(box, R_G)
     state = build_state([MONOMER], np.array([[4.5 * s, floor_level(box, R_G)]]), np.zeros(1),
                         walls, wid, 1.0, R_G)
-    return Packing(state, box, MONOMER, 0, None)
+    return Packing(state, box, MONOMER, 0, None, ContactParams())
 
 
 HOLDS = {

@@ -7,7 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from engine import Box, Packing, PrepareSettings, Simulation, linear_nmer, prepare
+from engine import (
+    Box,
+    ContactParams,
+    Packing,
+    PrepareSettings,
+    Simulation,
+    linear_nmer,
+    prepare,
+)
 from engine.preparation import lattice_sites
 from engine.scene import FLOOR, LEFT, RIGHT, floor_level, wall_elements
 
@@ -104,6 +112,19 @@ def test_packing_round_trip_continues_identically():
         s.gravity_angle = 0.3  # tilt so that things move
         Simulation(s).run(3000)
     assert np.array_equal(s1.pos, s2.pos) and np.array_equal(s1.vel, s2.vel)
+
+
+def test_a_packing_carries_the_contact_law_it_was_made_with():
+    """The radius (and the rest of the contact law) travels with the packing and its arrays,
+    so that an analysis of it needs nothing else."""
+    contact = ContactParams(radius=0.2, k_g=25.0, damping_mass="reduced", rolling=True)
+    pk = prepare(BOX, linear_nmer(1, 0.4), contact,
+                 settings=PrepareSettings(method="lattice", n_elements=36), seed=1)
+    assert pk.contact == contact and pk.radius == 0.2
+    assert Packing.from_arrays(pk.to_arrays()).contact == contact
+    older = {k: v for k, v in pk.to_arrays().items() if not k.startswith("contact.")}
+    with pytest.raises(ValueError, match=r"no contact\.radius"):
+        Packing.from_arrays(older)
 
 
 def test_slow_drop_releases_only_when_everything_rests(monkeypatch):

@@ -11,6 +11,7 @@ from engine import (
     AvalancheDetector,
     Box,
     CollapseSettings,
+    ContactParams,
     DetectorSettings,
     Packing,
     PrepareSettings,
@@ -36,7 +37,7 @@ def _pocket_packing() -> Packing:
     state = build_state([MONOMER], np.array([[4.4, floor_level(box, 0.4)]]), np.zeros(1), walls,
                         wid, 1.0, 0.4)
     Simulation(state).run(3000)
-    return Packing(state, box, MONOMER, 0, None)
+    return Packing(state, box, MONOMER, 0, None, ContactParams())
 
 
 def test_single_monomer_escapes_its_pocket_at_the_geometric_angle():

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from engine import Box, ContactParams, PrepareSettings, TiltSettings, linear_nmer, prepare, tilt
-from workflows.analysis.structure import analyze_structure
+from workflows.analysis.structure import analyze_packing
 
 R_G = ContactParams().radius  # the model's element radius (SPEC §1) [length]
 TILT = TiltSettings(mode="aqs", max_angle=70.0)  # studies/table1.toml's [protocol]
@@ -34,8 +34,7 @@ def pile(aspect: int, method: str, n_elements: int, width: float, height: float,
     ``tilted`` is False: the angles are then NaN)."""
     packing = prepare(Box(width, height), linear_nmer(aspect, 2 * R_G),
                       settings=PrepareSettings(method=method, n_elements=n_elements), seed=seed)
-    s = packing.state
-    structure = analyze_structure(s.pos, s.grain_of, s.grain_start, r_g=R_G, planes=s.planes)
+    structure = analyze_packing(packing)
     if not tilted:
         return Pile(float("nan"), float("nan"), structure.p_d_bulk)
     res = tilt(packing, settings=TILT)

@@ -3,7 +3,7 @@
 Contract: plain arrays in (element centres, the grain CSR of ``engine.State``), frozen results
 out; numpy and scipy only (no engine kernels, no matplotlib). Elements [0, n_mobile) belong to
 grains, elements [n_mobile, n_elem) are immobile wall elements (``grain_of == -1``). Paper
-units: lengths in [length], r_g = 0.4 by default, lattice spacing a = 2 r_g (SPEC §1, §3).
+units: lengths in [length], r_g given (``Packing.radius``), lattice spacing a = 2 r_g (SPEC §1, §3).
 
 The rules, stated once (SPEC §3 "Analyses"; paper Table I, Fig. 2):
 
@@ -30,7 +30,7 @@ triangulates the (degenerate) hexagon.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,13 +38,15 @@ from numpy.typing import ArrayLike, NDArray
 from engine.surface import (  # the rules shared with the tilt detector
     BOND_FACTOR,
     MAX_HOLE_CELLS,
-    R_G,
     DelaunayGraph,
     delaunay_neighbors,
     free_surface,
     near_planes,
     readonly_array,
 )
+
+if TYPE_CHECKING:
+    from engine import Packing
 
 AXIS_TOL_DEG = 5.0
 
@@ -256,11 +258,19 @@ class StructureResult:
         return {k: getattr(self, k) for k in STRUCTURE_ATTRS}
 
 
+def analyze_packing(packing: Packing, **options: Any) -> StructureResult:
+    """``analyze_structure`` of a packing's state, at the element radius it was made with
+    (``Packing.radius``); ``options`` as there (bond_factor, max_hole_cells, ...)."""
+    s = packing.state
+    return analyze_structure(s.pos, s.grain_of, s.grain_start, packing.radius,
+                             planes=s.planes, **options)
+
+
 def analyze_structure(
     pos: ArrayLike,
     grain_of: ArrayLike,
     grain_start: ArrayLike,
-    r_g: float = R_G,
+    r_g: float,
     bond_factor: float = BOND_FACTOR,
     max_hole_cells: float = MAX_HOLE_CELLS,
     planes: ArrayLike | None = None,

@@ -428,6 +428,9 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
                          title=f"{case.label} — {shape}" if case.label
                          else f"{shape}, seed {seed}")
     print(outputs.save_figure(fig, target))
+    r = case.structure
+    print(f"P_d = {100 * r.p_d:.1f} % (bulk {100 * r.p_d_bulk:.1f} %), |psi6| = "
+          f"{r.psi6_global:.2f} at r_g = {case.radius:g}")
     return 0
 
 

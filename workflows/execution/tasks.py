@@ -28,7 +28,7 @@ import numpy as np
 
 import engine
 
-from ..analysis.structure import STRUCTURE_ATTRS, analyze_structure
+from ..analysis.structure import STRUCTURE_ATTRS, analyze_packing
 from ..protocols import STRUCTURE_RENAMED
 from ..study.case import CaseSpec
 from .records import Record
@@ -186,10 +186,9 @@ def run_stage(spec: CaseSpec, stage_id: str) -> Record:
     return rec
 
 
-def structure_variables(packing: Any, radius: float) -> tuple[dict[str, Any], dict[str, dict]]:
+def structure_variables(packing: Any) -> tuple[dict[str, Any], dict[str, dict]]:
     """P_d, psi6 and grain-axis order of a packing (``analysis.structure``), with metadata."""
-    s = packing.state
-    res = analyze_structure(s.pos, s.grain_of, s.grain_start, r_g=radius, planes=s.planes)
+    res = analyze_packing(packing)
     values: dict[str, Any] = {}
     meta: dict[str, dict[str, Any]] = {}
     for k, v in res.scalars().items():
@@ -225,7 +224,7 @@ def run_case(spec: CaseSpec, case_id: str, stage: Record) -> Record:
     try:
         packing = engine.Packing.from_arrays(dict(stage.arrays or {}))
         if spec.structure:
-            v, m = structure_variables(packing, spec.contact.radius)
+            v, m = structure_variables(packing)
             rec.values.update(v)
             rec.meta.update(m)
         run = spec.protocol.run

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from engine.params import ContactParams
+
 from ..archive.dataset import base_parameter
 from .figures import PlotError, _label, _pyplot, _seed_stats, _symbol, display_factor
-
-R_G = 0.4  # SPEC §1, when the archive names none
 
 
 def aspect_ratio(ds: Any) -> Any:
@@ -28,7 +28,7 @@ def aspect_ratio(ds: Any) -> Any:
                         "allowed: an archive whose grid varies scene.aspect")
     if "radius" in ds.dims:
         raise PlotError("--x aspect_ratio with a radius axis: select one (--where radius=…)")
-    radius = float(base_parameter(ds, "model.radius", R_G))
+    radius = float(base_parameter(ds, "model.radius", ContactParams().radius))
     spacing = ds["spacing"] if "spacing" in ds.dims else float(
         base_parameter(ds, "scene.spacing", None) or 2 * radius)
     return 1.0 + (ds["aspect"] - 1) * spacing / (2.0 * radius)

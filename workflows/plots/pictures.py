@@ -99,7 +99,7 @@ def draw_packing(
     pos: ArrayLike,
     grain_of: ArrayLike,
     grain_start: ArrayLike,
-    radius: float = 0.4,
+    radius: float,
     n_mobile: int | None = None,
     *,
     ax: Axes | None = None,
@@ -246,7 +246,7 @@ def packing_figure(
     grain_of: ArrayLike,
     grain_start: ArrayLike,
     result: StructureResult,
-    radius: float = 0.4,
+    radius: float,
     title: str | None = None,
 ) -> Figure:
     """One row of the paper's Fig. 2: (left) positions with grain bonds, (right) Delaunay.

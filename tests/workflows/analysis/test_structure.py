@@ -21,6 +21,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from structure_scenes import (
+    R_G,
     A,
     H,
     column_box,
@@ -45,7 +46,7 @@ from workflows.analysis.structure import (
 
 def analyze(scene, **kw) -> StructureResult:
     return analyze_structure(
-        scene.pos, scene.grain_of, scene.grain_start, planes=scene.planes, **kw
+        scene.pos, scene.grain_of, scene.grain_start, R_G, planes=scene.planes, **kw
     )
 
 
@@ -132,10 +133,10 @@ def test_raw_delaunay_around_a_vacancy_conserves_bond_ends_but_not_defects(seed)
         int(np.argmin(np.linalg.norm(scene.pos - p, axis=1)))
         for p in base.pos[lattice_neighbours(base, v)]
     ]
-    raw = delaunay_neighbors(scene.pos, bond_factor=1e9).coordination[rim]
+    raw = delaunay_neighbors(scene.pos, R_G, bond_factor=1e9).coordination[rim]
     assert raw.sum() == 36
     assert np.count_nonzero(raw != 6) in (3, 4, 6)
-    cut = delaunay_neighbors(scene.pos).coordination[rim]
+    cut = delaunay_neighbors(scene.pos, R_G).coordination[rim]
     np.testing.assert_array_equal(cut, 5)
 
 
@@ -219,7 +220,7 @@ def test_rotation_and_translation_do_not_change_the_analysis():
     alpha = 0.37
     rot = np.array([[np.cos(alpha), -np.sin(alpha)], [np.sin(alpha), np.cos(alpha)]])
     moved = scene.pos @ rot.T + np.array([5.0, -2.0])
-    r = analyze_structure(moved, scene.grain_of, scene.grain_start)
+    r = analyze_structure(moved, scene.grain_of, scene.grain_start, R_G)
     np.testing.assert_array_equal(r.coordination, ref.coordination)
     np.testing.assert_array_equal(r.surface, ref.surface)
     assert r.p_d == ref.p_d
@@ -260,7 +261,7 @@ def test_lid_void_is_surface_only_by_the_area_rule():
 
 def test_psi6_per_element_of_perfect_crystal_is_one():
     scene = zigzag_crystal()
-    graph = delaunay_neighbors(scene.pos)
+    graph = delaunay_neighbors(scene.pos, R_G)
     per, glob = psi6(scene.pos, graph)
     full = graph.coordination == 6
     np.testing.assert_allclose(per[full], 1.0, atol=1e-12)
@@ -347,7 +348,7 @@ def test_inconsistent_grain_arrays_are_refused():
     bad = scene.grain_of.copy()
     bad[0] = -1
     with pytest.raises(ValueError, match="grain_of"):
-        analyze_structure(scene.pos, bad, scene.grain_start)
+        analyze_structure(scene.pos, bad, scene.grain_start, R_G)
 
 
 def test_import_is_light():

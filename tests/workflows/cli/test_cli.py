@@ -132,3 +132,25 @@ def test_summary_plot_of_a_tilt_archive(tmp_path):
     three = ds.expand_dims(k_g=[10.0, 20.0])
     three.to_netcdf(tmp_path / "three.nc")
     assert _summary_plot(tmp_path / "three.nc") is None  # three axes: no single picture
+
+
+def test_plot_packing_reports_the_archived_p_d_at_the_case_radius(tmp_path, capsys):
+    """A packing made at r_g = 0.2 is analysed at 0.2 (the radius it carries), not at the
+    default 0.4: ``repose plot packing`` reports the P_d the run archived."""
+    from study_helpers import BASE, TILT_SETTINGS, write_study
+
+    text = BASE.replace('"tilt"', '"prepare"').replace("[protocol]\n" + TILT_SETTINGS, "")
+    study = write_study(tmp_path, text + "[model]\nradius = 0.2\n[outputs]\nstructure = true\n")
+    out = tmp_path / "r02.nc"
+    assert main(["run", str(study), "-o", str(out), "--workers", "0", "-q"]) == 0
+    ds = xr.open_dataset(out)
+    archived = float(ds.p_d)
+    from workflows.api import case_packing
+
+    case = case_packing(out)
+    assert case.radius == case.packing.radius == 0.2
+    assert case.structure.p_d == archived
+    capsys.readouterr()
+    assert main(["plot", "packing", str(out), "-o", str(tmp_path / "f.png")]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert line.startswith(f"P_d = {100 * archived:.1f} % ") and line.endswith("r_g = 0.2")

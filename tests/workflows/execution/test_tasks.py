@@ -112,3 +112,17 @@ def test_prepare_protocol_gives_the_packing_and_its_structure(tmp_path):
     assert "theta_s" not in ds and ds.element_steps.item() == 0.0
     pk = list((tmp_path / "store" / "packings").glob("*.nc"))
     assert [p.stem for p in pk] == [ds.stage_id.item()]
+
+
+def test_a_stored_packing_keeps_its_contact_law(tiny_path, tmp_path):
+    """The stage's packing, through its netCDF file, has the case's contact law, typed."""
+    import engine
+    from workflows.execution.packings import load_packing, save_packing
+
+    c = one_case(tiny_path, "model.radius=0.2", "model.rolling=true")
+    stage = tasks.run_stage(c.spec, c.stage_id)
+    assert stage.status == "ok", stage.reason
+    path = save_packing(tmp_path / "p.nc", stage)
+    again = engine.Packing.from_arrays(dict(load_packing(path).arrays or {}))
+    assert again.contact == c.spec.contact and again.radius == 0.2
+    assert type(again.contact.rolling) is bool and type(again.contact.damping_mass) is str

@@ -41,7 +41,7 @@ def dimer_scene():
 @pytest.fixture(scope="module")
 def result(dimer_scene):
     s = dimer_scene
-    return analyze_structure(s.pos, s.grain_of, s.grain_start)
+    return analyze_structure(s.pos, s.grain_of, s.grain_start, R_G)
 
 
 def collection(ax, label: str):
@@ -74,7 +74,7 @@ def test_draw_packing_uses_the_given_axes_and_checks_n_mobile(dimer_scene):
 
     s = dimer_scene
     ax = Figure().add_subplot()
-    assert draw_packing(s.pos, s.grain_of, s.grain_start, ax=ax, show_walls=False) is ax
+    assert draw_packing(s.pos, s.grain_of, s.grain_start, R_G, ax=ax, show_walls=False) is ax
     assert [c.get_label() for c in ax.collections] == ["elements", "grain bonds"]
     with pytest.raises(ValueError, match="n_mobile"):
         draw_packing(s.pos, s.grain_of, s.grain_start, R_G, s.n_mobile + 1)
@@ -115,7 +115,7 @@ def test_drawing_needs_no_pyplot_and_no_screen(tmp_path):
         import numpy as np
         from workflows.plots.pictures import draw_packing
         pos = np.array([[0.0, 0.0], [0.8, 0.0], [0.4, 0.7]])
-        ax = draw_packing(pos, np.array([0, 0, -1]), np.array([0, 2]))
+        ax = draw_packing(pos, np.array([0, 0, -1]), np.array([0, 2]), {R_G})
         ax.figure.savefig({str(tmp_path / "t.png")!r})
         assert "matplotlib.pyplot" not in sys.modules
         """
