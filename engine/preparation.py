@@ -64,7 +64,7 @@ from .params import (
     param,
 )
 from .scene import Box, check_lining, floor_level, wall_elements, wall_planes
-from .shapes import Shape
+from .shapes import Shape, linear_nmer
 from .simulation import TRAVEL_MAX, Simulation
 from .stability import critical_dt
 from .state import State, build_state
@@ -468,6 +468,49 @@ def _finish(
 
 
 # ------------------------------------------------------------------------------ prepare
+def grain_length(shape: Shape, radius: float) -> float:
+    """Tip-to-tip length of a grain: its longest chord between element centres plus 2 r_g
+    ((n - 1) s + 2 r_g for a linear n-mer of spacing s) [length]."""
+    d = shape.offsets[:, None, :] - shape.offsets[None, :, :]
+    return float(np.sqrt((d * d).sum(axis=2)).max()) + 2.0 * radius
+
+
+def check_scene(box: Box, shape: Shape, contact: ContactParams,
+                settings: PrepareSettings) -> None:
+    """Refuse a scene that cannot hold its grains, before any work (the study's checks are
+    these): an element wider than the space between the lined walls (4 r_g > width), a grain
+    longer than that space (``grain_length`` > width - 2 r_g: the lining's element centres are
+    at x = 0 and width), fewer elements wanted than one grain has.
+
+    Raises:
+        ParameterError: naming ContactParams.radius, Shape.n (the element count) or
+            PrepareSettings.n_elements.
+    """
+    r = contact.radius
+    inner = box.right_x
+    if 4.0 * r > inner:  # not even one element fits: the radius (or width) is wrong, not the grain
+        raise ParameterError("ContactParams", "radius", r,
+                             f"r_g <= width / 4 = {inner / 4:g}: an element between the lined "
+                             f"walls of a box of width {inner:g}")
+    n = shape.n_elements
+    length = grain_length(shape, r)
+    if length > inner - 2.0 * r:
+        spacing = float(np.hypot(*(shape.offsets[1] - shape.offsets[0])))
+        if np.allclose(shape.offsets, linear_nmer(n, spacing).offsets, rtol=0.0, atol=1e-12):
+            n_max = max(0, math.floor((inner - 4.0 * r) / spacing + 1e-9) + 1)
+            allowed = (f"a grain that fits between the walls: length (n-1) spacing + 2 r_g <= "
+                       f"width - 2 r_g = {inner - 2 * r:g}, i.e. at most {n_max} elements here "
+                       f"(box width {inner:g}, r_g = {r:g}, spacing = {spacing:g})")
+        else:
+            allowed = (f"a grain that fits between the walls: length <= width - 2 r_g = "
+                       f"{inner - 2 * r:g} (this {shape.name}: {length:g}, its longest chord "
+                       f"+ 2 r_g)")
+        raise ParameterError("Shape", "n", n, allowed)
+    if settings.fill_height is None and settings.n_elements < n:
+        raise ParameterError("PrepareSettings", "n_elements", settings.n_elements,
+                             f">= {n}, the elements of one {shape.name}")
+
+
 def check_preparation(box: Box, contact: ContactParams, run: RunParams,
                       settings: PrepareSettings) -> None:
     """Refuse a preparation whose physics cannot work, before any work (issue 24).
@@ -552,28 +595,22 @@ def prepare(
         The Packing at rest (or with info.settled = 0 if max_time ran out).
 
     Raises:
-        ParameterError: parameters ``check_preparation`` refuses.
+        ParameterError: parameters ``check_scene`` or ``check_preparation`` refuses.
         Unstable: the run blew up (``Simulation.run``).
     """
     contact = contact or ContactParams()
     run = run or RunParams()
     settings = settings or PrepareSettings()
+    check_scene(box, shape, contact, settings)
     check_preparation(box, contact, run, settings)
     rng = np.random.default_rng(seed)
     r = contact.radius
     n_elem_target = _target_elements(box, shape, r, settings)
     n_grains = n_elem_target // shape.n_elements
-    if n_grains < 1:
-        raise ValueError(
-            f"prepare: n_elements = {n_elem_target} is fewer than one {shape.name} of "
-            f"{shape.n_elements} elements; allowed: n_elements >= {shape.n_elements}"
-        )
-    extent = 2.0 * r * shape.n_elements
-    if extent > box.right_x - 2.0 * r:
-        raise ValueError(
-            f"prepare: a {shape.name} ({extent:g} long) does not fit between the walls "
-            f"(width {box.right_x:g}); allowed: a grain shorter than the box"
-        )
+    if n_grains < 1:  # fill_height: its lattice rows hold fewer elements than one grain
+        raise ParameterError("PrepareSettings", "fill_height", settings.fill_height,
+                             f"a height whose lattice rows hold one {shape.name} (these: "
+                             f"{n_elem_target} elements)")
     wall_pos, wall_id = wall_elements(box, r)
     planes = wall_planes(box)
     t0 = _time.perf_counter()

@@ -11,6 +11,7 @@ from engine import (
     Box,
     ContactParams,
     Packing,
+    ParameterError,
     PrepareSettings,
     Simulation,
     linear_nmer,
@@ -150,7 +151,7 @@ def test_slow_drop_releases_only_when_everything_rests(monkeypatch):
 def test_bad_settings_name_the_key():
     with pytest.raises(ValueError, match="method"):
         PrepareSettings(method="pour")
-    with pytest.raises(ValueError, match="does not fit"):
+    with pytest.raises(ParameterError, match=r"Shape\.n = 3; allowed: a grain that fits"):
         prepare(Box(width=2.0, height=5.0), linear_nmer(3, 0.8))
 
 

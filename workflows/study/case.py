@@ -223,7 +223,7 @@ def build_spec(values: Mapping[str, Any], schema: Schema, check: bool = True) ->
 def _owners(o: CaseSpec) -> dict[str, str]:
     """Engine class name → the target of its fields in the schema ('box', 'protocol.detector')."""
     out = {"Box": "box", "ContactParams": "contact", "RunParams": "run",
-           "PrepareSettings": "prepare"}
+           "PrepareSettings": "prepare", "Shape": "shape"}
     if o.settings is not None:
         out[type(o.settings).__name__] = "protocol"
         for f in dataclasses.fields(o.settings):
@@ -280,28 +280,15 @@ def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
             engine.check_quasi_static(o.settings, o.contact)
         except engine.ParameterError as e:
             raise KeyRefused("protocol.mode", e.allowed_text) from e
+    # the radius, the grain and one grain's elements against the box: the worker's check
+    _engine_check(o, paths, engine.check_scene, o.box, o.shape, o.contact, o.prepare)
     r = o.contact.radius
     inner = o.box.right_x
-    if 4.0 * r > inner:  # not even one element fits between the lined walls: the radius
-        raise KeyRefused(  # (or the width) is wrong, not the grain's aspect
-            "model.radius",
-            f"r_g <= width / 4 = {inner / 4:g}: an element between the lined walls of a box "
-            f"of width {inner:g}",
-        )
     if (o.prepare.method == "lattice" and o.aspect > 1
             and not math.isclose(o.spacing, 2.0 * r, rel_tol=1e-9)):
         raise KeyRefused("scene.spacing",
                          f"2 r_g = {2 * r:g} with preparation = 'lattice' (the grains' elements "
                          "sit on neighbouring lattice sites); other spacings: 'drop'")
-    length = (o.aspect - 1) * o.spacing + 2.0 * r
-    if length > inner - 2.0 * r:
-        n_max = max(0, math.floor((inner - 4.0 * r) / o.spacing + 1e-9) + 1)
-        raise KeyRefused(
-            "scene.aspect",
-            f"a grain that fits between the walls: length (n-1) spacing + 2 r_g <= width - "
-            f"2 r_g = {inner - 2 * r:g}, i.e. aspect <= {n_max} here (box width {inner:g}, "
-            f"r_g = {r:g}, spacing = {o.spacing:g})",
-        )
     height = o.box.height
     if o.prepare.fill_height is not None:
         if o.prepare.fill_height > height - r:
@@ -314,8 +301,6 @@ def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
                 f"<= {capacity}, the close-packed capacity of a {inner:g} x {height:g} box of "
                 f"elements of radius {r:g}",
             )
-        if o.prepare.n_elements < o.aspect:
-            raise KeyRefused("scene.n_elements", f">= aspect = {o.aspect} (one grain)")
     _engine_check(o, paths, engine.check_preparation, o.box, o.contact, o.run, o.prepare)
     if isinstance(o.settings, engine.TiltSettings):
         _engine_check(o, paths, engine.check_tilt, o.settings, o.contact, o.box, o.shape)

@@ -167,3 +167,40 @@ def test_a_study_name_too_long_for_its_archive_file_is_refused():
         "archive runs/<name>.nc, whose temporary file .<name>.nc.<pid>.tmp must fit a file "
         "name of 255 bytes)")
     loads_study(BASE.replace('name = "t"', f'name = "{"a" * 239}"'), file="s.toml")
+
+
+# ------------------------------------------------ the study's checks are the worker's checks
+class _ChecksPassed(Exception):
+    """Raised by the first piece of work ``engine.prepare`` does after its checks."""
+
+
+@pytest.mark.parametrize("preparation", ["drop", "lattice"])
+def test_a_scene_validate_accepts_passes_the_workers_checks(preparation, monkeypatch):
+    """Every grain length, radius and pile size the study accepts also passes the checks
+    ``engine.prepare`` makes on the worker: one scene check, one formula ((n − 1) s + 2 r_g for
+    a linear n-mer, not 2 r_g n). Before, a drop of 12-mers at s = 0.4 (5.2 long, in the 9.2
+    the 10-wide box leaves) passed ``validate`` and failed every case ('does not fit': 9.6)."""
+    import engine.preparation
+    from workflows.study.case import KeyRefused, build_spec
+
+    def stop(*_args, **_kw):
+        raise _ChecksPassed
+
+    monkeypatch.setattr(engine.preparation, "wall_elements", stop)  # the work starts there
+    base = loads_study(BASE.replace('"lattice"', f'"{preparation}"'), file="s.toml")
+    values = dict(base.cases[0].params)
+    accepted = 0
+    for n in (1, 2, 3, 11, 12, 21, 22, 23, 45, 46):
+        for spacing in (0.2, 0.4, 0.8):
+            for n_elements in (n - 1, n, 40):
+                case = {**values, "scene.aspect": n, "scene.spacing": spacing,
+                        "scene.n_elements": max(n_elements, 1)}
+                try:
+                    spec = build_spec(case, base.schema, check=True)
+                except KeyRefused:
+                    continue
+                accepted += 1
+                with pytest.raises(_ChecksPassed):
+                    engine.prepare(spec.box, spec.shape, spec.contact, spec.run, spec.prepare,
+                                   spec.seed)
+    assert accepted >= (5 if preparation == "lattice" else 20)

@@ -195,15 +195,15 @@ def test_aspect_ratio_that_does_not_fit_the_box():
     msg = one(BASE + "[grid]\naspect = [1, 12]\n")
     assert msg == (
         "s.toml: grid.aspect = 12 — allowed: a grain that fits between the walls: length "
-        "(n-1) spacing + 2 r_g <= width - 2 r_g = 9.2, i.e. aspect <= 11 here (box width 10, "
-        "r_g = 0.4, spacing = 0.8) (in 1 of 2 cases, e.g. aspect = 12)")
+        "(n-1) spacing + 2 r_g <= width - 2 r_g = 9.2, i.e. at most 11 elements here (box "
+        "width 10, r_g = 0.4, spacing = 0.8) (in 1 of 2 cases, e.g. aspect = 12)")
 
 
 def test_pile_that_does_not_fit_the_box():
     assert one(BASE.replace("n_elements = 40", "n_elements = 500")).startswith(
         "s.toml: scene.n_elements = 500 — allowed: <= 108, the close-packed capacity")
     assert one(BASE.replace("n_elements = 40", "n_elements = 2\naspect = 3")) == \
-        "s.toml: scene.n_elements = 2 — allowed: >= aspect = 3 (one grain)"
+        "s.toml: scene.n_elements = 2 — allowed: >= 3, the elements of one trimer"
     assert one(BASE.replace("n_elements = 40", "fill_height = 7.0")) == \
         "s.toml: scene.fill_height = 7.0 — allowed: <= box height - r_g = 5.6"
 
