@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import kernels
-from .errors import Unstable
+from .errors import ParameterError, Unstable
 from .params import field_meta, param
 from .simulation import Simulation, check_contained
 from .state import State
@@ -87,29 +87,28 @@ class MinimizeSettings:
                     "f_alpha", "f_dec"):
             v = getattr(self, key)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}.{key} = {v!r}; allowed: > 0")
+                raise ParameterError(name, key, v, "> 0")
         for key in ("max_iterations", "n_delay", "max_uphill", "check_every"):
             v = getattr(self, key)
             if isinstance(v, bool) or int(v) != v or v < (0 if key == "n_delay" else 1):
                 low = 0 if key == "n_delay" else 1
-                raise ValueError(f"{name}.{key} = {v!r}; allowed: an integer >= {low}")
+                raise ParameterError(name, key, v, f"an integer >= {low}")
         if self.dt_max > 1.0:
-            raise ValueError(f"{name}.dt_max = {self.dt_max!r}; allowed: (0, 1] (a fraction of "
-                             "the stability limit)")
+            raise ParameterError(name, "dt_max", self.dt_max,
+                                 "(0, 1] (a fraction of the stability limit)")
         if self.dt_start > self.dt_max:
-            raise ValueError(f"{name}.dt_start = {self.dt_start!r}; allowed: <= dt_max = "
-                             f"{self.dt_max!r}")
+            raise ParameterError(name, "dt_start", self.dt_start, f"<= dt_max = {self.dt_max!r}")
         if self.dt_min > self.dt_start:
-            raise ValueError(f"{name}.dt_min = {self.dt_min!r}; allowed: <= dt_start = "
-                             f"{self.dt_start!r}")
+            raise ParameterError(name, "dt_min", self.dt_min,
+                                 f"<= dt_start = {self.dt_start!r}")
         for key in ("alpha_start", "f_alpha", "f_dec"):
             v = getattr(self, key)
             if not v < 1.0:
-                raise ValueError(f"{name}.{key} = {v!r}; allowed: (0, 1)")
+                raise ParameterError(name, key, v, "(0, 1)")
         if not (math.isfinite(self.f_inc) and self.f_inc > 1.0):
-            raise ValueError(f"{name}.f_inc = {self.f_inc!r}; allowed: > 1")
+            raise ParameterError(name, "f_inc", self.f_inc, "> 1")
         if self.max_move > 1.0:
-            raise ValueError(f"{name}.max_move = {self.max_move!r}; allowed: (0, 1] [r_g]")
+            raise ParameterError(name, "max_move", self.max_move, "(0, 1] [r_g]")
 
     def kernel_params(self, k_g: float, radius: float) -> kernels.FireParams:
         """The absolute FIRE parameters for a contact stiffness k_g [1/time^2] and r_g."""
@@ -174,17 +173,16 @@ def minimize(
         grains' accelerations.
 
     Raises:
-        ValueError: gravity is 0 (the tolerance is relative to the weight).
+        ParameterError: gravity is 0 (the tolerance is relative to the weight).
         Unstable: non-finite positions, an overlap beyond the run's bound or an element
             outside the box.
     """
     settings = settings or MinimizeSettings()
     contact = sim.contact
     if not contact.gravity > 0.0:
-        raise ValueError(
-            f"ContactParams.gravity = {contact.gravity!r} with a minimisation; allowed: > 0 "
-            "(the convergence tolerance is relative to the grains' weight)"
-        )
+        raise ParameterError("ContactParams", "gravity", contact.gravity,
+                             "> 0 with a minimisation (the convergence tolerance is relative "
+                             "to the grains' weight)")
     s = sim.state
     fp = settings.kernel_params(contact.k_g, contact.radius)
     s.vel[:] = 0.0

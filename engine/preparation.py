@@ -519,13 +519,18 @@ def check_preparation(box: Box, contact: ContactParams, run: RunParams,
     centres (no element would be placed); a drop without gravity (nothing falls); a lattice
     minimised without gravity (its tolerance is relative to the weight); a drop whose grains,
     released at the free-fall speed g/eta, move more than ``TRAVEL_MAX`` r_g per step (the run
-    would stop as unstable, too_fast, at its first check).
+    would stop as unstable, too_fast, at its first check); shaking a smooth floor (a flat wall
+    has no elements to move).
 
     Raises:
         ParameterError: naming the field to change.
     """
     r = contact.radius
     check_lining(box, r)
+    if settings.shake_cycles and box.floor == "smooth":  # was found after the whole preparation
+        raise ParameterError("PrepareSettings", "shake_cycles", settings.shake_cycles,
+                             "0 with floor = 'smooth' (a flat floor cannot be shaken; "
+                             "floor = 'rough' can)")
     if settings.fill_height is not None:
         first = floor_level(box, r)
         if settings.fill_height < first:

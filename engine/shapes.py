@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import ParameterError
+
 
 @dataclass(frozen=True, eq=False)
 class Shape:
@@ -70,9 +72,9 @@ def linear_nmer(n: int, spacing: float) -> Shape:
     The grain axis is the body-frame x axis.
     """
     if int(n) != n or n < 1:
-        raise ValueError(f"linear_nmer: n = {n!r}; allowed: an integer >= 1")
+        raise ParameterError("Shape", "n", n, "an integer >= 1")
     if not spacing > 0:
-        raise ValueError(f"linear_nmer: spacing = {spacing!r}; allowed: > 0")
+        raise ParameterError("Shape", "spacing", spacing, "> 0")
     x = (np.arange(n, dtype=np.float64) - 0.5 * (n - 1)) * spacing
     offsets = np.stack([x, np.zeros(n)], axis=1)
     return Shape(SHAPE_NAMES.get(int(n), f"{int(n)}-mer"), offsets)

@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from . import kernels, neighbors
-from .errors import Unstable
+from .errors import ParameterError, Unstable
 from .params import ContactParams, RunParams, as_kernel, check_dynamics
 from .scene import FLOOR, LEFT, RIGHT, TOP
 from .stability import check_dt, step_limit
@@ -206,8 +206,9 @@ class Simulation:
             self.mode = kernels.SERIAL_FULL
         n_mobile = state.n_mobile
         if spatial_sort is not None and not isinstance(spatial_sort, (bool, np.bool_)):
-            raise ValueError(f"spatial_sort = {spatial_sort!r}; allowed: True, False or None "
-                             f"(None: on from {SORT_MIN_ELEMENTS} mobile elements)")
+            raise ParameterError("Simulation", "spatial_sort", spatial_sort,
+                                 f"True, False or None (None: on from {SORT_MIN_ELEMENTS} "
+                                 "mobile elements)")
         self.spatial_sort = (n_mobile >= SORT_MIN_ELEMENTS if spatial_sort is None
                              else bool(spatial_sort))
         # the State the kernels and the neighbour buffers index: the public one, or a copy in

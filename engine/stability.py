@@ -40,7 +40,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import StepTooLarge
+from .errors import ParameterError, StepTooLarge
 from .params import INTEGRATORS, ContactParams, RunParams, check_dynamics
 
 VERLET_SAFETY = 0.45
@@ -213,7 +213,7 @@ def _critical_dt_cached(contact: ContactParams, integrator: str) -> float:
 def critical_dt(contact: ContactParams, integrator: str = "euler") -> float:
     """Largest stable step for a triangular packing of these contacts [time]."""
     if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator = {integrator!r}; allowed: {INTEGRATORS}")
+        raise ParameterError("RunParams", "integrator", integrator, INTEGRATORS)
     linear = _critical_dt_cached(contact, integrator)
     return VERLET_SAFETY * linear if integrator == "verlet" else linear
 

@@ -23,7 +23,14 @@ import pytest
 from scenes import DIA, DIMER, MONOMER, R_G, TRIMER, grains, upright_column
 from scipy.optimize import fsolve
 
-from engine import ContactParams, MinimizeSettings, RunParams, Simulation, minimize
+from engine import (
+    ContactParams,
+    MinimizeSettings,
+    ParameterError,
+    RunParams,
+    Simulation,
+    minimize,
+)
 
 CONTACT = ContactParams()
 UNIT = CONTACT.gravity / CONTACT.k_g  # overlap under one element's weight [length]
@@ -157,5 +164,6 @@ def test_minimisation_needs_gravity():
     ],
 )
 def test_bad_minimize_settings_name_the_key(kw, key):
-    with pytest.raises(ValueError, match=rf"^MinimizeSettings\.{key} = .*; allowed: "):
+    with pytest.raises(ParameterError, match=rf"^MinimizeSettings\.{key} = .*; allowed: ") as e:
         MinimizeSettings(**kw)
+    assert (e.value.owner, e.value.name) == ("MinimizeSettings", key)

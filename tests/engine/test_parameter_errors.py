@@ -45,3 +45,23 @@ def test_lattice_refuses_a_grain_off_the_lattice_spacing():
                 settings=PrepareSettings(method="lattice", n_elements=40))
     assert (err.value.owner, err.value.name) == ("PrepareSettings", "method")
     assert "0.8" in str(err.value) and "0.4" in str(err.value)
+
+
+@pytest.mark.parametrize(("call", "owner", "name"), [
+    (lambda: engine.MinimizeSettings(f_inc=1.0), "MinimizeSettings", "f_inc"),
+    (lambda: engine.critical_dt(engine.ContactParams(), "rk4"), "RunParams", "integrator"),
+    (lambda: engine.linear_nmer(0, 0.8), "Shape", "n"),
+    (lambda: engine.linear_nmer(2, -0.8), "Shape", "spacing"),
+    (lambda: engine.check_scene(engine.Box(width=2.0, height=5.0), engine.linear_nmer(3, 0.8),
+                                engine.ContactParams(), engine.PrepareSettings()),
+     "Shape", "n"),
+    (lambda: engine.check_preparation(
+        engine.Box(floor="smooth"), engine.ContactParams(), engine.RunParams(),
+        engine.PrepareSettings(shake_cycles=2)), "PrepareSettings", "shake_cycles"),
+])
+def test_every_engine_validation_is_a_parameter_error(call, owner, name):
+    """Functions and settings outside the parameter dataclasses refuse as those do (they were
+    plain ValueErrors; the smooth floor's shaking was refused only after the whole drop)."""
+    with pytest.raises(engine.ParameterError) as info:
+        call()
+    assert (info.value.owner, info.value.name) == (owner, name)
