@@ -114,7 +114,7 @@ def run_pile(n: int, seed: int, scheme: str, tilt_mode: str = "steps",
     with cpu_timer() as t_prep:
         pk = prepare(Box(width=BOX[0], height=BOX[1]), linear_nmer(n, 2.0 * contact.radius),
                      contact, prep_model, settings, seed=seed)
-    values, _meta = structure_variables(pk, contact.radius)
+    values, _meta = structure_variables(pk)
     with cpu_timer() as t_tilt:
         tilt_settings = (TiltSettings(mode="steps", step=0.5, detector=reference_detector())
                          if tilt_mode == "steps" else TiltSettings(mode="aqs"))

@@ -36,7 +36,7 @@ from scipy.signal import find_peaks
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .surface import R_G, DelaunayGraph, free_surface
+from .surface import DelaunayGraph, free_surface
 
 # sixfold: the three lattice directions of a triangular lattice and their opposites
 LATTICE_SYMMETRY = 6
@@ -52,7 +52,7 @@ def bond_orientation(pos: ArrayLike, graph: DelaunayGraph, n_mobile: int) -> tup
 
     Args:
         pos: (n_elem, 2) element centres, mobile first [length].
-        graph: ``surface.delaunay_neighbors(pos)``.
+        graph: ``surface.delaunay_neighbors(pos, r_g)``.
         n_mobile: number of mobile elements.
 
     Returns:
@@ -142,7 +142,7 @@ def displacement_correlation(disp: ArrayLike, graph: DelaunayGraph,
     return dot, norm
 
 
-def surface_depth(pos: ArrayLike, graph: DelaunayGraph, n_mobile: int, r_g: float = R_G,
+def surface_depth(pos: ArrayLike, graph: DelaunayGraph, n_mobile: int, r_g: float,
                   planes: ArrayLike | None = None) -> NDArray[np.int64]:
     """Depth of each mobile element below the free surface, in layers.
 

@@ -208,5 +208,6 @@ def test_minimisation_needs_gravity():
     ],
 )
 def test_bad_minimize_settings_name_the_key(kw, key):
-    with pytest.raises(ValueError, match=rf"^MinimizeSettings\.{key} = .*; allowed: "):
+    with pytest.raises(ParameterError, match=rf"^MinimizeSettings\.{key} = .*; allowed: ") as e:
         MinimizeSettings(**kw)
+    assert (e.value.owner, e.value.name) == ("MinimizeSettings", key)
