@@ -195,6 +195,10 @@ if [ -f runs/friction_tilt.nc ]; then  # the frictional aqs against steps (bench
     repose query runs/friction_tilt.nc --mean-over seed theta_s theta_small force_evaluations tilt_wall_time
   } > $R/friction_tilt.txt
 fi
+if [ -f runs/smooth_floor_friction.nc ]; then  # the smooth floor under static friction (issue 19)
+  cp runs/smooth_floor_friction.nc $R/smooth_floor_friction.nc
+  repose query runs/smooth_floor_friction.nc --mean-over seed slope_deg height end_reason collapse_time moving_fraction_max qs_slope_deg > $R/smooth_floor_friction.txt
+fi
 for f in friction_contacts friction_plates; do  # static friction (issue 19)
   if [ -f runs/$f.nc ]; then
     x=$([ $f = friction_contacts ] && echo mu || echo mu_p)
