@@ -80,7 +80,7 @@ def test_ordering_on_one_level_with_data_is_refused(files, capsys):
     # theta_s is NaN in every tiny case (no avalanche on a lattice): p_d is finite when ok
     assert main(["ordering", str(files / "part.nc"), "--var", "p_d"]) == 2
     err = capsys.readouterr().err
-    assert "aspect has 1 level(s) with at least two finite p_d values (1)" in err
+    assert "aspect has 1 level(s) with at least two p_d values (1)" in err  # found or held
     assert "nan" not in err
 
 

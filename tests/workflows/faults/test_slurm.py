@@ -363,12 +363,15 @@ def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp
 
     from workflows.execution import execute
 
-    # lifetimes of 20 ± 1 s from the job's start (a 2 min walltime's would be 1.7 min: too
-    # long for a test; a worker takes up to 10 s to start on a loaded machine), the same
-    # retirement as any: stop taking cases, finish the running one, hand over, leave
-    monkeypatch.setattr(clusters, "lifetime", lambda walltime: (20.0, 1.0, 100.0))
+    # lifetimes of 12 ± 1 s from the job's start (a 2 min walltime's would be 1.7 min: too
+    # long for a test), the same retirement as any: stop taking cases, finish the running one,
+    # hand over, leave. 4 cases of 10-15 s on a quiet core, so the run outlasts both jobs'
+    # lifetimes and their replacements' start on a fast machine too (at rate 0.005 a quiet
+    # machine finished while the workers waited for replacements to take their packings: no
+    # worker retired), and a case stays far below the 100 s deadline on a loaded one
+    monkeypatch.setattr(clusters, "lifetime", lambda walltime: (12.0, 1.0, 100.0))
     monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
-    study = load_study(TINY, ["protocol.rate=0.005"])  # 4 cases of a few seconds
+    study = load_study(TINY, ["protocol.rate=0.0005"])
     with dask.config.set(_site_config(slurm, tmp_path, walltime="00:02:00")):
         summary = execute.run_study(study, tmp_path / "a.nc", stream=None, batch=BatchCluster(
             "slurm", max_jobs=2, shared_store=True))
