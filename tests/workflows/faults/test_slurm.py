@@ -365,10 +365,10 @@ def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp
 
     # lifetimes of 12 ± 1 s from the job's start (a 2 min walltime's would be 1.7 min: too
     # long for a test), the same retirement as any: stop taking cases, finish the running one,
-    # hand over, leave. 4 cases of 10-15 s on a quiet core, so the run outlasts both jobs'
-    # lifetimes and their replacements' start on a fast machine too (at rate 0.005 a quiet
-    # machine finished while the workers waited for replacements to take their packings: no
-    # worker retired), and a case stays far below the 100 s deadline on a loaded one
+    # hand over, leave. Cases of about a minute (rate 0.0005), so both jobs' lifetimes come in
+    # their first case on any machine (at rate 0.005 a quiet machine finished every case before
+    # a lifetime: no worker retired). The test node's 2 CPUs hold both jobs, so their
+    # replacements start when the retiring workers leave at the 100 s deadline: 1.5-5 minutes
     monkeypatch.setattr(clusters, "lifetime", lambda walltime: (12.0, 1.0, 100.0))
     monkeypatch.setenv("SLURM_CONF", str(slurm.conf))
     study = load_study(TINY, ["protocol.rate=0.0005"])
