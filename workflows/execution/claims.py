@@ -42,10 +42,13 @@ from .tasks import run_case, run_stage
 
 
 def lock_path(store_root: str | Path, key: str) -> Path:
-    """The lock file of a case or stage id in a store (``claimed`` checks first that the
-    store is there: this makes the folders)."""
+    """The lock file of a case or stage id in a store. Makes the locks folder in an existing
+    store only: a store moved or deleted during a run is not made again at its old place
+    (FileNotFoundError; ``claimed`` reports it as the store gone). A worker claims its next
+    case right after writing a record, which is when a test (or a user) sees the record and
+    moves the folder: with ``parents=True`` here, that run made ``STUDY/store/locks`` anew."""
     d = Path(store_root) / LOCKS_DIR
-    d.mkdir(parents=True, exist_ok=True)
+    d.mkdir(exist_ok=True)
     return d / f"{key}.lock"
 
 
@@ -68,6 +71,8 @@ def claimed(store_root: str | Path, key: str) -> Iterator[None]:
     try:
         lock = claim(store_root, key)
         lock.acquire()
+    except FileNotFoundError as e:  # moved or deleted between the check and the lock
+        raise StoreGone(Path(store_root), f"{cases} is missing") from e
     except OSError as e:
         raise WriteFailed(e.errno, e.strerror or str(e),
                           str(e.filename or Path(store_root) / LOCKS_DIR)) from e

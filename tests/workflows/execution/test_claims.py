@@ -63,6 +63,7 @@ def test_two_runs_at_once_on_one_store_compute_every_case_once(tiny_path, tmp_pa
 def test_lock_of_a_killed_run_is_released(tiny_path, tmp_path):
     study = load_study(tiny_path, [])
     store = tmp_path / "store"
+    store.mkdir()  # lock_path makes the locks folder in an existing store only
     held = [lock_path(store, study.cases[0].case_id), lock_path(store, study.cases[0].stage_id)]
     holder = subprocess.Popen(
         [sys.executable, "-c",
