@@ -25,6 +25,8 @@ whose failure it is (``Record.failure``): the task records only the case's own o
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -68,6 +70,7 @@ def claimed(store_root: str | Path, key: str) -> Iterator[None]:
     cases = Path(store_root) / "cases"
     if not cases.is_dir():
         raise StoreGone(Path(store_root), f"{cases} is missing")
+    before = _inodes(Path(store_root))
     try:
         lock = claim(store_root, key)
         lock.acquire()
@@ -76,10 +79,40 @@ def claimed(store_root: str | Path, key: str) -> Iterator[None]:
     except OSError as e:
         raise WriteFailed(e.errno, e.strerror or str(e),
                           str(e.filename or Path(store_root) / LOCKS_DIR)) from e
+    if not cases.is_dir():  # gone between lock_path and acquire, which makes its folders anew
+        lock.release()
+        _unmake(Path(lock.lock_file), before)
+        raise StoreGone(Path(store_root), f"{cases} is missing")
     try:
         yield
     finally:
         lock.release()
+
+
+def _inodes(folder: Path) -> dict[Path, int]:
+    """The inode of a store's folder and of the folders above it (what existed before)."""
+    out: dict[Path, int] = {}
+    for f in (folder, *folder.parents):
+        with contextlib.suppress(OSError):
+            out[f] = os.stat(f).st_ino
+    return out
+
+
+def _unmake(lock_file: Path, before: Mapping[Path, int]) -> None:
+    """Remove a lock file made at a store's old place and the folders above it that the lock
+    made anew (filelock's ``mkdir(parents=True)``): empty, and not the folder that was there
+    before (another inode, or none); a folder of the user's is never removed."""
+    with contextlib.suppress(OSError):
+        lock_file.unlink()
+    folder = lock_file.parent
+    while folder != folder.parent:
+        try:
+            if folder in before and os.stat(folder).st_ino == before[folder]:
+                return  # the folder that was there before the lock: not ours to remove
+            folder.rmdir()  # only an empty folder
+        except OSError:
+            return
+        folder = folder.parent
 
 
 def _reusable(rec: Record, redo: str) -> bool:

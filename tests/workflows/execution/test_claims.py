@@ -86,3 +86,30 @@ def test_lock_of_a_killed_run_is_released(tiny_path, tmp_path):
                                 stream=None)
     n_stages = len({c.stage_id for c in study.cases})
     assert summary.n_run == 4 and summary.n_ok == 4 and summary.n_stages_prepared == n_stages
+
+
+def test_a_store_moved_while_its_lock_is_taken_is_not_made_again(tmp_path, monkeypatch):
+    """The window between the check and filelock's own mkdir(parents=True): the folders it
+    makes at the old place are removed, the user's are kept, and the claim is StoreGone."""
+    from filelock import FileLock as RealLock
+
+    from workflows.execution import claims
+    from workflows.execution.errors import StoreGone
+
+    folder, moved = tmp_path / "study", tmp_path / "moved"
+    store = folder / "store"
+    for d in ("cases", "locks"):
+        (store / d).mkdir(parents=True)
+    (tmp_path / "keep").mkdir()  # a folder of the user's beside it
+
+    class MovingLock(RealLock):
+        def acquire(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            folder.rename(moved)  # the user moves the study right then
+            return super().acquire(*args, **kwargs)
+
+    monkeypatch.setattr(claims, "claim", lambda root, key: MovingLock(
+        claims.lock_path(root, key), timeout=-1))
+    with pytest.raises(StoreGone), claims.claimed(store, "abc"):
+        pass
+    assert not folder.exists()  # the lock made study/store/locks again; all of it removed
+    assert (moved / "store" / "cases").is_dir() and (tmp_path / "keep").is_dir()
