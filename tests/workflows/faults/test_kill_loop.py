@@ -86,6 +86,7 @@ def _finish(out: Path, store: Path, seen: dict, ref_out: Path,
                                 timing_free(xr.open_dataset(ref_out)))
 
 
+@pytest.mark.slow  # 3-4 min of twenty real runs: opt-in (-m slow); test_store_resume kills once
 def test_twenty_kills_lose_nothing(tmp_path):
     # the uninterrupted reference, which also times the run's phases
     ref_out = tmp_path / "ref" / "faults.nc"

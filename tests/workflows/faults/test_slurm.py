@@ -357,6 +357,7 @@ def _site_config(node: SlurmNode, tmp: Path, **extra: Any) -> dict[str, Any]:
             "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}
 
 
+@pytest.mark.slow  # 1.5-5 min on the 2-CPU test node (comment below): opt-in (-m slow)
 def test_workers_retire_at_their_lifetime_without_interrupting_a_case(slurm, tmp_path,
                                                                       monkeypatch):
     import dask
