@@ -3,8 +3,11 @@
 Contract: ``PROTOCOLS`` maps a protocol name (a study's ``study.protocol``) to a ``Protocol``:
 its engine settings class (the keys of the study's [protocol] table), its engine result class
 (whose fields, with their ``units`` and ``long_name`` metadata, are the archive's result
-variables), the engine function that runs it, and a bound on its cost. Every other module asks
-this registry; adding a protocol is one ``Protocol(...)`` entry here (and its engine code).
+variables), the engine function that runs it, a bound on its cost, its checks of a case before
+any work, its headline variables (what a summary shows first) and the states of a case that
+``repose export`` and ``repose animate`` recompute. Every other module asks this registry (no
+protocol name is tested anywhere else: ``tests/workflows/test_protocol_registry.py``); adding a
+protocol is one ``Protocol(...)`` entry here (and its engine code).
 
 Every case also archives the variables of its preparation (``engine.PrepareInfo`` fields,
 prefixed ``prep_``), the structure analysis of the packing when ``outputs.structure`` is set
@@ -18,7 +21,7 @@ import math
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -38,6 +41,17 @@ CASE_NAMES: tuple[str, ...] = ("run_time", "element_steps")
 RunFunction = Callable[[engine.Packing, engine.ContactParams, engine.RunParams, Any], Any]
 # (settings, dt [time], mobile elements) -> upper bound on the protocol's element-steps
 CostFunction = Callable[[Any, float, float], float]
+# (settings, contact, run, box, shape) -> None; raises engine.ParameterError naming the field
+CheckFunction = Callable[
+    [Any, engine.ContactParams, engine.RunParams, engine.Box, engine.Shape], None]
+# the states of a case that `repose export --what` recomputes from its packing, besides the
+# packing itself ('prepared', every case's), and the clips `repose animate --what` makes; state
+# names, not protocol names ('collapse' is both: the collapse protocol's frames)
+ExportState = Literal["before", "after", "collapse"]
+AnimateState = Literal["avalanche", "collapse"]
+StateKind = Literal["export", "animate"]
+# the structure variables a summary shows (a case has them with outputs.structure)
+STRUCTURE_HEADLINE: tuple[str, ...] = ("p_d", "p_d_bulk", "psi6")
 
 
 @dataclass(frozen=True)
@@ -51,6 +65,20 @@ class Protocol:
         run: runs it on a prepared packing, None when the case ends with the packing.
         cost: upper bound on its element-steps (``repose validate``'s estimate).
         description: one line for ``repose validate --schema`` and messages.
+        check: its own refusals of a case before any work, beyond every case's
+            (``study.case.check_spec`` maps the ``ParameterError`` to the study key); None
+            when it has none.
+        headline: the variables a summary shows first, most telling first (the protocol's
+            own result, then the structure's): ``repose run``'s figure and ``repose
+            convergence`` take the first the archive has, ``repose robustness`` and the
+            report's verdicts and figures the first two, the report's table and ``repose
+            query`` all of them. Each is one of ``result_names()``.
+        export: the states ``repose export --what`` recomputes for its cases besides
+            'prepared' ('before'/'after': the tilted pile on either side of theta_s,
+            ``engine.tilt_run``; 'collapse': the trajectory windows, ``engine.collapse``).
+        animate: the clips ``repose animate --what`` makes of its cases ('avalanche': the
+            failing step of a tilt, ``engine.tilt_run``; 'collapse': the slump,
+            ``engine.collapse``); the first is the default.
     """
 
     name: str
@@ -59,6 +87,14 @@ class Protocol:
     run: RunFunction | None
     cost: CostFunction
     description: str
+    check: CheckFunction | None = None
+    headline: tuple[str, ...] = STRUCTURE_HEADLINE
+    export: tuple[ExportState, ...] = ()
+    animate: tuple[AnimateState, ...] = ()
+
+    def states(self, kind: StateKind) -> tuple[str, ...]:
+        """Its ``export`` or its ``animate`` states."""
+        return self.export if kind == "export" else self.animate
 
     def result_names(self) -> tuple[str, ...]:
         """The names a case of this protocol may archive (see the module docstring)."""
@@ -105,15 +141,46 @@ def _no_cost(s: None, dt: float, n: float) -> float:
     return 0.0
 
 
+def _tilt_check(s: engine.TiltSettings, contact: engine.ContactParams, run: engine.RunParams,
+                box: engine.Box, shape: engine.Shape) -> None:
+    """A quasi-static mode the model's statics allow (``engine.check_quasi_static``), and a
+    tilt that can fail and is watched (gravity on, a detector that sees a grain:
+    ``engine.check_tilt``)."""
+    engine.check_quasi_static(s, contact, run)
+    engine.check_tilt(s, contact, box, shape)
+
+
 PROTOCOLS: Mapping[str, Protocol] = {p.name: p for p in (
     Protocol("tilt", engine.TiltSettings, engine.TiltFailureResult, engine.tilt_failure,
              _tilt_cost, "tilt the prepared pile until it avalanches (Theta_s), and how it "
-             "failed"),
+             "failed", check=_tilt_check, headline=("theta_s", *STRUCTURE_HEADLINE),
+             export=("before", "after"), animate=("avalanche",)),
     Protocol("collapse", engine.CollapseSettings, engine.CollapseResult, engine.collapse,
-             _collapse_cost, "move the right wall out and record the slump"),
+             _collapse_cost, "move the right wall out and record the slump",
+             headline=("slope_deg", *STRUCTURE_HEADLINE, "vx_std"), export=("collapse",),
+             animate=("collapse",)),
     Protocol("prepare", None, None, None, _no_cost, "the prepared packing only"),
 )}
 NAMES: tuple[str, ...] = tuple(PROTOCOLS)
+# every protocol's states, in registry order (the --what choices of export and animate)
+EXPORT_STATES: tuple[ExportState, ...] = tuple(dict.fromkeys(
+    s for p in PROTOCOLS.values() for s in p.export))
+ANIMATE_STATES: tuple[AnimateState, ...] = tuple(dict.fromkeys(
+    s for p in PROTOCOLS.values() for s in p.animate))
+
+
+def with_state(kind: StateKind, state: str) -> tuple[str, ...]:
+    """The names of the protocols whose cases have this export or animate state."""
+    return tuple(p.name for p in PROTOCOLS.values() if state in p.states(kind))
+
+
+def headline(name: str | None) -> tuple[str, ...]:
+    """The headline variables of protocol ``name`` (``Protocol.headline``); for None or a
+    name the registry does not know (an archive of no known protocol), every protocol's, in
+    registry order."""
+    if name in PROTOCOLS:
+        return PROTOCOLS[name].headline
+    return tuple(dict.fromkeys(v for p in PROTOCOLS.values() for v in p.headline))
 
 
 def get(name: str) -> Protocol:

@@ -248,7 +248,8 @@ def _engine_check(o: CaseSpec, paths: Mapping[str, Mapping[str, str]], check: An
 
 def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
     """Checks that involve several keys, before any work (SPEC §1 time step, §2 scenes, and
-    the engine's checks of what cannot work: ``engine.check_preparation``, ``check_tilt``).
+    the engine's checks of what cannot work: ``engine.check_preparation``, then the protocol's
+    own, ``Protocol.check``).
 
     Args:
         o: the case.
@@ -275,13 +276,6 @@ def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
         raise KeyRefused("scene.prep_integrator",
                          "'euler' or 'model' with static friction (mu > 0 or stick plates; the "
                          "frictional kernels integrate by semi-implicit Euler)")
-    if isinstance(o.settings, engine.TiltSettings):
-        try:
-            engine.check_quasi_static(o.settings, o.contact, o.run)
-        except engine.ParameterError as e:
-            key = {"MinimizeSettings": "protocol.minimize.method",
-                   "RunParams": f"model.{e.name}"}.get(e.owner, "protocol.mode")
-            raise KeyRefused(key, e.allowed_text) from e
     # the radius, the grain and one grain's elements against the box: the worker's check
     _engine_check(o, paths, engine.check_scene, o.box, o.shape, o.contact, o.prepare)
     r = o.contact.radius
@@ -304,6 +298,6 @@ def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
                 f"elements of radius {r:g}",
             )
     _engine_check(o, paths, engine.check_preparation, o.box, o.contact, o.run, o.prepare)
-    if isinstance(o.settings, engine.TiltSettings):
-        _engine_check(o, paths, engine.check_tilt, o.settings, o.contact, o.box, o.shape)
+    if o.protocol.check is not None:  # the protocol's own (``Protocol.check``)
+        _engine_check(o, paths, o.protocol.check, o.settings, o.contact, o.run, o.box, o.shape)
 
