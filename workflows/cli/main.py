@@ -471,16 +471,15 @@ def cmd_animate(args: argparse.Namespace) -> int:
     """A collapse or a tilt avalanche of one case as mp4 or GIF, displacement-coloured."""
     from ..export.frames import locate
     from ..plots.animation import write_animation, writer_for
-    from ..plots.motion import avalanche_clip, collapse_clip
+    from ..plots.motion import animate_state, avalanche_clip, collapse_clip
 
     writer_for(Path(args.output), args.fps)  # a bad suffix or fps before minutes of work
     target = _output(args, "movie")
     _open(args)  # says so on stderr when the archive is partial
     located = locate(args.archive, _where(args.where), args.store)
     _note_code("animate", located)
-    what = args.what or ("collapse" if located.case.spec.protocol.name == "collapse"
-                         else "avalanche")
-    if what == "collapse":
+    what = animate_state(located, args.what)  # by default the protocol's (Protocol.animate)
+    if what == "collapse":  # a state (--what), not the protocol's name
         clip = collapse_clip(located, args.archive, args.frames, args.every)
     else:
         clip = avalanche_clip(located, 60 if args.frames is None else args.frames,
@@ -840,8 +839,11 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("archive")
     an.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
                     help="select exactly one case (every axis of the archive)")
+    # the states of plots.motion.WHAT (Protocol.animate), written out so that --help needs no
+    # engine import; tests/workflows/test_protocol_registry.py checks that they agree
     an.add_argument("--what", choices=("collapse", "avalanche"),
-                    help="default: collapse for a collapse study, avalanche for a tilt")
+                    help="default: the first its protocol makes (collapse for a collapse "
+                    "study, avalanche for a tilt)")
     an.add_argument("--frames", type=_positive_int,
                     help="number of frames (avalanche: default 60; collapse: default every "
                     "sample of the archived trajectory windows, or 60 with --every)")
@@ -864,6 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
                                        "tools: prepared, before/after theta_s, collapse frames")
     ex.add_argument("archive")
+    # export.frames.WHAT (Protocol.export), written out as animate's --what is
     ex.add_argument("--what", choices=("prepared", "before", "after", "collapse"),
                     default="prepared", help="prepared pile (default); the tilted pile at "
                     "theta_stable (before) or when the avalanche was detected (after); every "

@@ -8,7 +8,9 @@ one, else it is prepared again; the tilt states and the collapse frames are reco
 ``engine.tilt_run`` and ``engine.collapse`` from the packing. Both are deterministic (the seed is
 part of the case, the kernels are serial), so the recomputed piles are the ones the run saw,
 as long as the code is the one that wrote the archive: ``Located.same_code`` says whether the
-rebuilt case id equals the archived one (``identity``: it includes the code version).
+rebuilt case id equals the archived one (``identity``: it includes the code version). Which
+states a case has is its protocol's (``Protocol.export``, ``Protocol.animate``):
+``require_state`` refuses the others, naming the protocols that have them.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 import engine
 
+from .. import protocols
 from ..archive.dataset import open_archive
 from ..archive.query import QueryError, select
 from ..execution.packings import load_packing, packing_path
@@ -29,7 +32,8 @@ from ..study.grid import Case
 from ..study.loader import loads_study
 from .xyz import Frame
 
-WHAT = ("prepared", "before", "after", "collapse")
+# 'prepared' (the packing) is every case's; the others are the protocols' (``Protocol.export``)
+WHAT: tuple[str, ...] = ("prepared", *protocols.EXPORT_STATES)
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,28 @@ def state_frame(state: engine.State, box: engine.Box, radius: float,
                  (float(box.width), float(box.height)), dict(info))
 
 
+def require_state(located: Located, kind: protocols.StateKind, state: str,
+                  command: str, why: str = "") -> None:
+    """Refuse a state the located case's protocol does not have (``Protocol.export`` or
+    ``.animate``).
+
+    Args:
+        located: the case.
+        kind: 'export' or 'animate'.
+        state: the state asked for.
+        command: what asked, for the message ('--what collapse', 'plot collapse').
+        why: what the state is, in words, appended to the allowed values.
+
+    Raises:
+        QueryError: naming the case's protocol and the protocols that have the state.
+    """
+    p = located.case.spec.protocol
+    if state not in p.states(kind):
+        having = ", ".join(protocols.with_state(kind, state)) or "none"
+        raise QueryError(f"{command}: the case's protocol is '{p.name}'; allowed: protocols "
+                         f"with state '{state}': {having}{f' ({why})' if why else ''}")
+
+
 def case_frames(located: Located, what: str) -> list[Frame]:
     """The frames of a located case: one for 'prepared', 'before' and 'after'; every sample of
     every trajectory window for 'collapse' (mobile elements only: the window keeps those)."""
@@ -115,11 +141,8 @@ def case_frames(located: Located, what: str) -> list[Frame]:
     if what == "prepared":
         return [state_frame(pk.state, pk.box, r, {"frame": "prepared", "case": label,
                                                   "Time": float(pk.state.time)})]
-    name = spec.protocol.name
-    if what in ("before", "after"):
-        if name != "tilt":
-            raise QueryError(f"--what {what}: the case's protocol is '{name}'; allowed: "
-                             "'tilt' (the pile on both sides of theta_s)")
+    require_state(located, "export", what, f"--what {what}")
+    if what in ("before", "after"):  # the tilt's states (engine.tilt_run)
         result, states = engine.tilt_run(pk, spec.contact, spec.run, spec.settings)
         st = states.before if what == "before" else states.after
         theta = result.theta_stable if what == "before" else result.theta_s
@@ -127,9 +150,7 @@ def case_frames(located: Located, what: str) -> list[Frame]:
             "frame": what, "case": label, "theta": float(theta),
             "gravity_angle_deg": float(np.degrees(st.gravity_angle)),
             "theta_s": float(result.theta_s), "Time": float(st.time)})]
-    if name != "collapse":
-        raise QueryError(f"--what collapse: the case's protocol is '{name}'; allowed: "
-                         "'collapse'")
+    # the state 'collapse': the trajectory windows of the collapse protocol
     res = engine.collapse(pk, spec.contact, spec.run, spec.settings)
     n_mobile = pk.state.n_mobile
     grain = pk.state.grain_of[:n_mobile].copy()

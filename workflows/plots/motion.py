@@ -26,11 +26,12 @@ from numpy.typing import NDArray
 import engine
 from engine.scene import RIGHT
 
+from .. import protocols
 from ..archive.dataset import open_archive
 from ..archive.query import QueryError
-from ..export.frames import Located
+from ..export.frames import Located, require_state
 
-WHAT = ("collapse", "avalanche")
+WHAT: tuple[str, ...] = protocols.ANIMATE_STATES  # the protocols' (``Protocol.animate``)
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,24 @@ def collapse_walls(packing: engine.Packing) -> NDArray[np.float64]:
     return walls
 
 
+def animate_state(located: Located, what: str | None) -> str:
+    """What ``repose animate`` shows of the case: ``what`` (``--what``), by default the first
+    clip its protocol makes (``Protocol.animate``).
+
+    Raises:
+        QueryError: the protocol makes none (no ``--what`` given).
+    """
+    if what is not None:
+        return what
+    p = located.case.spec.protocol
+    if not p.animate:
+        made = "; ".join(f"{s}: " + ", ".join(protocols.with_state("animate", s))
+                         for s in WHAT)
+        raise QueryError(f"animate: the case's protocol '{p.name}' has nothing to animate; "
+                         f"allowed: a case of a protocol with a clip ({made})")
+    return p.animate[0]
+
+
 def collapse_clip(located: Located, archive: str | None = None, frames: int | None = None,
                   every: float | None = None) -> Clip:
     """The frames of a collapse case (module docstring).
@@ -112,10 +131,8 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
             samples (all when None), with ``every`` the length of the re-run (default 60).
         every: interval between frames of a re-run [time].
     """
+    require_state(located, "animate", "collapse", "animate --what collapse")
     spec = located.case.spec
-    if spec.protocol.name != "collapse":
-        raise QueryError(f"animate --what collapse: the case's protocol is "
-                         f"'{spec.protocol.name}'; allowed: 'collapse'")
     pk = located.packing
     s = pk.state
     nm = s.n_mobile
@@ -164,10 +181,8 @@ def collapse_window(located: Located, start: float, length: float, every: float 
     Raises:
         QueryError: not a collapse case, or a bad time.
     """
+    require_state(located, "animate", "collapse", "plot collapse")
     spec = located.case.spec
-    if spec.protocol.name != "collapse":
-        raise QueryError(f"plot collapse: the case's protocol is '{spec.protocol.name}'; "
-                         "allowed: 'collapse'")
     for name, v, low in (("--at", start, 0.0), ("--span", length, 1e-12)):
         if not (math.isfinite(v) and v >= low):
             raise QueryError(f"{name} {v!r}; allowed: a time >= {low:g} [time]")
@@ -259,10 +274,9 @@ def failing_step(located: Located) -> FailingStep:
     Raises:
         QueryError: the case is not a tilt, or it held up to max_angle (no avalanche).
     """
+    require_state(located, "animate", "avalanche", "an avalanche",
+                  "an avalanche is the failing step of a tilt")
     spec = located.case.spec
-    if spec.protocol.name != "tilt":
-        raise QueryError(f"the case's protocol is '{spec.protocol.name}'; allowed: 'tilt' "
-                         "(an avalanche is the failing step of a tilt)")
     result, states = engine.tilt_run(located.packing, spec.contact, spec.run, spec.settings)
     if not result.found:
         raise QueryError(f"{located.case.label()}: no avalanche below max_angle = "

@@ -119,8 +119,12 @@ def test_refusals_name_what_is_allowed(tilt_archive):
     with pytest.raises(QueryError, match="exactly one case"):
         locate(tilt_archive, {"aspect": "2"}, None)
     located = locate(tilt_archive, {"aspect": "2", "seed": "0"}, None)
-    with pytest.raises(QueryError, match="allowed: 'collapse'"):
+    with pytest.raises(QueryError, match="^--what collapse: the case's protocol is 'tilt'; "
+                       "allowed: protocols with state 'collapse': collapse$"):
         case_frames(located, "collapse")
+    with pytest.raises(QueryError, match="--what 'pile'; allowed: prepared, before, after, "
+                       "collapse$"):
+        case_frames(located, "pile")
 
 
 def test_collapse_windows_reach_the_archive_with_named_dimensions(tmp_path):

@@ -147,8 +147,15 @@ def test_bad_requests_name_the_value_and_what_is_allowed(collapse_archive, locat
     c = locate(collapse_archive, {}, None)
     with pytest.raises(QueryError, match=r"--frames 11: .* has 10 frames"):
         motion.collapse_clip(c, str(collapse_archive), frames=11)
-    with pytest.raises(QueryError, match="protocol is 'collapse'; allowed: 'tilt'"):
+    with pytest.raises(QueryError, match="protocol is 'collapse'; allowed: protocols with "
+                       "state 'avalanche': tilt"):
         motion.failing_step(c)
+    with pytest.raises(QueryError, match="plot collapse: the case's protocol is 'tilt'; "
+                       "allowed: protocols with state 'collapse': collapse$"):
+        motion.collapse_window(located, 0.0, 1.0)
+    # --what by default: the protocol's first clip
+    assert (motion.animate_state(c, None), motion.animate_state(located, None)) == (
+        "collapse", "avalanche")
 
 
 def test_avalanche_picture_colours_are_the_failing_steps_displacements(
