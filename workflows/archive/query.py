@@ -24,9 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ..study.names import HEADLINE_ATTR
 from .dataset import open_archive
-
-DEFAULT_VARIABLES = ("theta_s", "p_d", "psi6", "slope_deg", "vx_std")
 
 
 class QueryError(ValueError):
@@ -116,10 +115,27 @@ def _grid_coords(ds: Any) -> list[str]:
     return [c for c in ds.coords if ds[c].ndim == 1 and c != "time"]
 
 
+def headline(ds: Any) -> list[str]:
+    """The archive's headline variables that it holds, most telling first (theta_s, p_d, …
+    for a tilt): its ``headline_variables`` attribute, written by the run from its protocol's
+    ``Protocol.headline``; for an archive without it (an older run, or made by hand) the
+    registry's for its ``study_protocol`` (every protocol's when it names none known)."""
+    text = ds.attrs.get(HEADLINE_ATTR)
+    if text is not None:
+        names: Sequence[str] = str(text).split()
+    else:  # imported here, for these archives only: the registry imports the engine (numba)
+        from .. import protocols
+
+        protocol = ds.attrs.get("study_protocol")
+        names = protocols.headline(None if protocol is None else str(protocol))
+    return [v for v in names if v in ds.data_vars]
+
+
 def default_variables(ds: Any) -> list[str]:
-    """theta_s, p_d, … where present, else every scalar numeric result."""
+    """The headline variables (``headline``) where present, else every scalar numeric
+    result."""
     dims = set(str(d) for d in (ds.attrs.get("dimensions_varied", "") or "").split())
-    found = [v for v in DEFAULT_VARIABLES if v in ds.data_vars]
+    found = headline(ds)
     if found:
         return found
     return [str(v) for v, da in ds.data_vars.items()

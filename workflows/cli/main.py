@@ -205,8 +205,9 @@ def _summary_target(archive: Path, study: Study, force: bool) -> Any:
 
 
 def _summary_plot(archive: Path | None, target: Any = None) -> Path | None:
-    """Θs (or P_d, or the collapse slope) against the grid, seed-averaged, next to the archive
-    (``target``: its checked ``outputs.Target``; default: checked now).
+    """The first headline variable of the archive's protocol (Θs of a tilt, the slope of a
+    collapse, P_d of a packing: ``archive.query.headline``) against the grid, seed-averaged,
+    next to the archive (``target``: its checked ``outputs.Target``; default: checked now).
 
     Drawn when at most two axes besides the seed remain (x: aspect if varied, else the first
     axis; the other one as line colour); None otherwise.
@@ -216,10 +217,11 @@ def _summary_plot(archive: Path | None, target: Any = None) -> Path | None:
     if archive is None:
         return None
     from ..archive.dataset import open_archive
+    from ..archive.query import headline
     from ..plots import figures as plots
 
     ds = open_archive(archive)
-    var = next((v for v in ("theta_s", "p_d", "slope_deg") if v in ds.data_vars), None)
+    var = next(iter(headline(ds)), None)
     if var is None or int(ds[var].notnull().sum()) == 0:
         return None
     axes = [str(d) for d in ds[var].dims if d != "seed"]
@@ -626,10 +628,15 @@ def cmd_angles(args: argparse.Namespace) -> int:
 
 def cmd_convergence(args: argparse.Namespace) -> int:
     from ..analysis.convergence import convergence, format_convergence
-    from ..archive.query import select
+    from ..archive.query import headline, select
 
     ds = select(_open(args), _where(args.where))
-    for var in args.var or ["theta_s"]:
+    variables = args.var or headline(ds)[:1]
+    if not variables:
+        print("repose convergence: no headline variable of its protocol in the archive; give "
+              "--var", file=sys.stderr)
+        return 2
+    for var in variables:
         cells = convergence(ds, var, args.axis, args.chain, args.tol)
         print(format_convergence(cells, ds, var, args.axis, args.tol))
     return 0
@@ -666,13 +673,13 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 def cmd_robustness(args: argparse.Namespace) -> int:
     from ..analysis import robustness
-    from ..archive.query import select
+    from ..archive.query import headline, select
 
     ds = select(_open(args), _where(args.where))
-    variables = args.var or [v for v in ("theta_s", "p_d") if v in ds.data_vars]
+    variables = args.var or headline(ds)[:2]
     if not variables:
-        print("repose robustness: no theta_s or p_d in the archive; give --var",
-              file=sys.stderr)
+        print("repose robustness: no headline variable of its protocol in the archive; give "
+              "--var", file=sys.stderr)
         return 2
     reports = [robustness.analyze(ds, v, alpha=args.alpha) for v in variables]
     if args.format == "json":
@@ -739,7 +746,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("query", help="select, reduce and print an archive")
     q.add_argument("archive")
     q.add_argument("variables", nargs="*", metavar="VAR", help="result variables (default: "
-                   "theta_s, p_d, … where present)")
+                   "the protocol's headline variables present, theta_s, p_d, … of a tilt)")
     q.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
                    help="keep cases with this coordinate value (V1,V2 for several)")
     q.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
@@ -929,7 +936,8 @@ def build_parser() -> argparse.ArgumentParser:
     cv = sub.add_parser("convergence",
                         help="does a variable converge along a refinement axis? (paired seeds)")
     cv.add_argument("archive")
-    cv.add_argument("--var", action="append", help="variable (default theta_s; repeatable)")
+    cv.add_argument("--var", action="append", help="variable (default: the first headline "
+                    "variable of the protocol, theta_s of a tilt; repeatable)")
     cv.add_argument("--axis", required=True, help="refinement axis, e.g. a zipped 'tilt' axis")
     cv.add_argument("--chain", required=True, type=_chain,
                     help="level indices along the axis, coarse to fine, e.g. 0,1,2,3")
@@ -953,7 +961,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
     rb.add_argument("archive")
-    rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
+    rb.add_argument("--var", action="append", help="variable (default: the first two "
+                    "headline variables of the protocol, theta_s and p_d of a tilt)")
     rb.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
     rb.add_argument("--alpha", type=_alpha, default=0.05,
                     help="significance level, in (0, 1) (default 0.05)")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..study import identity
 from ..study.loader import Study
+from ..study.names import HEADLINE_ATTR
 
 PACKAGES: tuple[str, ...] = (
     "repose", "numpy", "numba", "scipy", "xarray", "netCDF4", "dask", "distributed",
@@ -62,6 +63,7 @@ def collect(study: Study, started: str, finished: str, command: str = "") -> dic
         "study_name": study.name,
         "study_description": study.description,
         "study_protocol": study.protocol.name,
+        HEADLINE_ATTR: " ".join(study.protocol.headline),
         "study_file": str(study.file),
         # the study an archive is of (``outputs.study_identity``): a run replaces an archive
         # only when it is of the same study file

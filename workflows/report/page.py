@@ -5,10 +5,11 @@ force)`` opens the archive (``archive.dataset.open_archive``: ``NotAnArchive`` f
 file), builds the page and writes it atomically. The page holds, in order: the title and the
 study's provenance (code version and commit, dates, host, command, study file and its text, the
 versions), the axes, the cases by status (with the partial-archive note and the first reasons
-of the cases not ok), a table of mean ± sd over the seeds per grid cell for Θs and P_d (or the
-scalar results present), the ordering verdicts (``repose ordering``) and the robustness
-verdicts (``repose robustness``) as those commands print them, and the figures ``repose plot``
-draws (phase diagram and line plot against the aspect ratio), as base64 PNG. Nothing on it
+of the cases not ok), a table of mean ± sd over the seeds per grid cell for each headline
+variable of its protocol (``archive.query.headline``: Θs, P_d, … of a tilt), and for the first
+two of them the ordering verdicts (``repose ordering``) and the robustness verdicts (``repose
+robustness``) as those commands print them, and the figures ``repose plot`` draws (phase
+diagram and line plot against the aspect ratio), as base64 PNG. Nothing on it
 loads anything: no script, no stylesheet or image file, no network. Every text taken from the
 archive is escaped (``html.escape``; the tables through ``DataFrame.to_html``, which escapes).
 
@@ -29,12 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from ..archive.query import missing_note, reduce
+from ..archive.query import headline, missing_note, reduce
 from ..archive.summary import PROVENANCE, STATUS_ORDER
 from ..outputs import REPORT_MARK
 
 MARKER = REPORT_MARK  # what marks the page as ours (``outputs``)
-TABLE_VARIABLES = ("theta_s", "p_d", "p_d_bulk", "psi6", "slope_deg")
 SEED = "seed"
 MAX_REASONS = 10  # cases not ok listed by their reason
 STYLE = """
@@ -270,9 +270,10 @@ def build_report(ds: Any, source: str = "") -> str:
     """The page of an archive Dataset (see the module docstring)."""
     a = ds.attrs
     title = str(a.get("title") or f"repose study {a.get('study_name', '?')}")
-    variables = [v for v in TABLE_VARIABLES if v in ds.data_vars
-                 and set(ds[v].dims) <= set(ds["status"].dims)]
-    shown = [v for v in ("theta_s", "p_d") if v in variables] or variables[:2]
+    # the protocol's headline variables (``Protocol.headline``): a table each, verdicts and
+    # figures for the first two
+    variables = [v for v in headline(ds) if set(ds[v].dims) <= set(ds["status"].dims)]
+    shown = variables[:2]
     order, robust = _verdicts(ds, shown) if shown else ("<p>No result to compare.</p>",) * 2
     figs = "".join(f'<figure><img alt="{esc(cap)}" src="data:image/png;base64,{png}">'
                    f"<figcaption>{esc(cap)}</figcaption></figure>"

@@ -3,7 +3,8 @@
 Contract: the archive (``archive.dataset.build_dataset``) writes ``STATUS_VARIABLES`` for every
 case, archives a protocol's ``time`` result as ``SAMPLE_TIME`` when it is not the shared time
 coordinate, and renames a result whose name a grid coordinate already has to
-``RESULT_PREFIX + name``. ``group_name_problem`` says why a zip group cannot have a name: one
+``RESULT_PREFIX + name``; its ``HEADLINE_ATTR`` attribute names its headline variables.
+``group_name_problem`` says why a zip group cannot have a name: one
 netCDF or the query options refuse, or one of ``names_in_use`` (a variable, a result dimension
 or a parameter of the archive), so that the study refuses it before any work (issue 24: zip
 groups "a/b", "$x^$", ``status``, ``history`` ran every case and then wrote no archive;
@@ -18,6 +19,9 @@ from collections.abc import Iterable, Mapping
 
 STATUS_VARIABLES: tuple[str, ...] = ("status", "status_reason", "case_id", "stage_id")
 SAMPLE_TIME = "sample_time"
+# the archive attribute listing its headline variables, most telling first: its protocol's
+# ``Protocol.headline`` at the run, so that readers need not import the registry (the engine)
+HEADLINE_ATTR = "headline_variables"
 RESULT_PREFIX = "result_"
 # a zip group names a netCDF dimension and a --where/--mean-over axis: netCDF (4.10) refuses
 # '/', control characters, trailing spaces, a first character other than a letter, digit or '_'

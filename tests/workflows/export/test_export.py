@@ -119,11 +119,11 @@ def test_refusals_name_what_is_allowed(tilt_archive):
     with pytest.raises(QueryError, match="exactly one case"):
         locate(tilt_archive, {"aspect": "2"}, None)
     located = locate(tilt_archive, {"aspect": "2", "seed": "0"}, None)
-    with pytest.raises(QueryError, match="^--what collapse: the case's protocol is 'tilt'; "
-                       "allowed: protocols with state 'collapse': collapse$"):
+    with pytest.raises(QueryError, match=r"^--what collapse: the case's protocol is 'tilt'; "
+                       r"allowed: protocols with state 'collapse': collapse$"):
         case_frames(located, "collapse")
-    with pytest.raises(QueryError, match="--what 'pile'; allowed: prepared, before, after, "
-                       "collapse$"):
+    with pytest.raises(QueryError, match=r"--what 'pile'; allowed: prepared, before, after, "
+                       r"collapse$"):
         case_frames(located, "pile")
 
 

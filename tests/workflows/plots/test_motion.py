@@ -150,8 +150,8 @@ def test_bad_requests_name_the_value_and_what_is_allowed(collapse_archive, locat
     with pytest.raises(QueryError, match="protocol is 'collapse'; allowed: protocols with "
                        "state 'avalanche': tilt"):
         motion.failing_step(c)
-    with pytest.raises(QueryError, match="plot collapse: the case's protocol is 'tilt'; "
-                       "allowed: protocols with state 'collapse': collapse$"):
+    with pytest.raises(QueryError, match=r"plot collapse: the case's protocol is 'tilt'; "
+                       r"allowed: protocols with state 'collapse': collapse$"):
         motion.collapse_window(located, 0.0, 1.0)
     # --what by default: the protocol's first clip
     assert (motion.animate_state(c, None), motion.animate_state(located, None)) == (
