@@ -178,7 +178,7 @@ def headline(name: str | None) -> tuple[str, ...]:
     """The headline variables of protocol ``name`` (``Protocol.headline``); for None or a
     name the registry does not know (an archive of no known protocol), every protocol's, in
     registry order."""
-    if name in PROTOCOLS:
+    if name is not None and name in PROTOCOLS:
         return PROTOCOLS[name].headline
     return tuple(dict.fromkeys(v for p in PROTOCOLS.values() for v in p.headline))
 
