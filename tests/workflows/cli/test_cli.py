@@ -116,7 +116,7 @@ def test_summary_plot_of_a_tilt_archive(tmp_path):
     import numpy as np
     import xarray as xr
 
-    from workflows.cli.main import _summary_plot
+    from workflows.cli.study import _summary_plot
 
     dims = ("aspect", "preparation", "seed")
     ds = xr.Dataset(

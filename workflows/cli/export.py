@@ -1,0 +1,56 @@
+"""``repose export``: stage 5, a case's pile as extended XYZ or a LAMMPS dump.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from .common import _output, _where
+from .options import _add_force
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``export`` to the ``repose`` sub-parsers."""
+    ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
+                                       "tools: prepared, before/after theta_s, collapse frames")
+    ex.add_argument("archive")
+    ex.add_argument("--what", choices=("prepared", "before", "after", "collapse"),
+                    default="prepared", help="prepared pile (default); the tilted pile at "
+                    "theta_stable (before) or when the avalanche was detected (after); every "
+                    "sample of the collapse trajectory windows (collapse)")
+    ex.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="select exactly one case (every axis of the archive)")
+    ex.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    ex.add_argument("--format", choices=("xyz", "lammps"),
+                    help="default: from the suffix (.dump/.lammpstrj: lammps, else xyz)")
+    ex.add_argument("-o", "--output", required=True, help="output file (.xyz, .dump)")
+    _add_force(ex, "export")
+    ex.set_defaults(func=cmd_export)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """A case's pile as extended XYZ (OVITO, ASE) or a LAMMPS dump, recomputed on demand."""
+    from dataclasses import replace
+
+    from ..export.frames import case_frames, locate
+    from ..export.xyz import write_lammps_dump, write_xyz
+
+    target = _output(args, "export")
+    located = locate(args.archive, _where(args.where), args.store)
+    if located.packing_file is not None:  # an input too: never replaced
+        target = replace(target, inputs=(*target.inputs, Path(located.packing_file)))
+    if not located.same_code:
+        print(f"repose export: note: the archive's case id {located.archived_id[:12]} is not "
+              f"this code's {located.case.case_id[:12]} (another code version): the pile is "
+              "recomputed with this code", file=sys.stderr)
+    frames = case_frames(located, args.what)
+    out = Path(args.output)
+    fmt = args.format or ("lammps" if out.suffix in (".dump", ".lammpstrj") else "xyz")
+    (write_lammps_dump if fmt == "lammps" else write_xyz)(target, frames)
+    source = located.packing_file or "prepared again (no stored packing)"
+    print(f"{out}: {len(frames)} frame(s), {frames[0].pos.shape[0] if frames else 0} elements; "
+          f"{located.case.label()}; packing: {source}")
+    return 0
