@@ -11,7 +11,7 @@ import sys
 from typing import Any
 
 from .common import _open, _reference, _where
-from .options import _add_force, _level_value
+from .options import _add_force, _add_where, _level_value
 
 
 def add_parsers(sub: Any) -> None:
@@ -22,7 +22,7 @@ def add_parsers(sub: Any) -> None:
     od.add_argument("--axis", default="aspect", help="levels compared (default aspect)")
     od.add_argument("--alpha", type=_alpha, default=0.01,
                     help="family-wise level per cell, in (0, 1) (default 0.01)")
-    od.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    _add_where(od)
     od.set_defaults(func=cmd_ordering)
 
     ag = sub.add_parser("angles", help="Theta_r (collapse) against Theta_s (tilt) of the same "
@@ -36,7 +36,7 @@ def add_parsers(sub: Any) -> None:
     _add_force(ag, "figure")
     ag.add_argument("--pool", action="append", metavar="AXIS",
                     help="also the test with this axis pooled with the seeds (repeatable)")
-    ag.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    _add_where(ag)
     ag.set_defaults(func=cmd_angles)
 
     cv = sub.add_parser("convergence",
@@ -49,7 +49,7 @@ def add_parsers(sub: Any) -> None:
     cv.add_argument("--tol", type=_tolerance, required=True,
                     help="largest |paired change| of the last pair that counts as converged "
                          "(> 0)")
-    cv.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    _add_where(cv)
     cv.set_defaults(func=cmd_convergence)
 
     rf = sub.add_parser("reference", help="mean ± std per level beside reference values "
@@ -61,13 +61,13 @@ def add_parsers(sub: Any) -> None:
                                   "(e.g. aspect on a zipped axis)")
     rf.add_argument("--ref", action="append", metavar="LEVEL=VALUE", type=_level_value,
                     help="reference values (default: Table I of the paper for theta_s, p_d)")
-    rf.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    _add_where(rf)
     rf.set_defaults(func=cmd_reference)
 
     rb = sub.add_parser("robustness", help="per-axis effects against the seed scatter")
     rb.add_argument("archive")
     rb.add_argument("--var", action="append", help="variable (default: theta_s and p_d)")
-    rb.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
+    _add_where(rb)
     rb.add_argument("--alpha", type=_alpha, default=0.05,
                     help="significance level, in (0, 1) (default 0.05)")
     rb.add_argument("--format", choices=("table", "json"), default="table")

@@ -4,30 +4,24 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-from .common import _output, _where
-from .options import _add_force
+from .common import _note_code, _output, _where
+from .options import _add_archive_io
 
 
 def add_parsers(sub: Any) -> None:
     """Add ``export`` to the ``repose`` sub-parsers."""
     ex = sub.add_parser("export", help="a case's pile for OVITO/ASE (extended XYZ) or LAMMPS "
                                        "tools: prepared, before/after theta_s, collapse frames")
-    ex.add_argument("archive")
+    _add_archive_io(ex, "export", one="case", store=True)
     ex.add_argument("--what", choices=("prepared", "before", "after", "collapse"),
                     default="prepared", help="prepared pile (default); the tilted pile at "
                     "theta_stable (before) or when the avalanche was detected (after); every "
                     "sample of the collapse trajectory windows (collapse)")
-    ex.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
-                    help="select exactly one case (every axis of the archive)")
-    ex.add_argument("--store", help="store directory (default: <archive dir>/store)")
     ex.add_argument("--format", choices=("xyz", "lammps"),
                     help="default: from the suffix (.dump/.lammpstrj: lammps, else xyz)")
-    ex.add_argument("-o", "--output", required=True, help="output file (.xyz, .dump)")
-    _add_force(ex, "export")
     ex.set_defaults(func=cmd_export)
 
 
@@ -42,10 +36,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     located = locate(args.archive, _where(args.where), args.store)
     if located.packing_file is not None:  # an input too: never replaced
         target = replace(target, inputs=(*target.inputs, Path(located.packing_file)))
-    if not located.same_code:
-        print(f"repose export: note: the archive's case id {located.archived_id[:12]} is not "
-              f"this code's {located.case.case_id[:12]} (another code version): the pile is "
-              "recomputed with this code", file=sys.stderr)
+    _note_code("export", located)
     frames = case_frames(located, args.what)
     out = Path(args.output)
     fmt = args.format or ("lammps" if out.suffix in (".dump", ".lammpstrj") else "xyz")

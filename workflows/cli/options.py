@@ -43,3 +43,32 @@ def _level_value(text: str) -> tuple[Any, float]:
     if not sep or not key:
         raise argparse.ArgumentTypeError(allowed)
     return (int(key) if key.lstrip("-").isdigit() else key), number
+
+
+# the -o of each kind of file a command writes from an archive (``outputs.check`` kinds)
+_OUTPUT_HELP = {"figure": "figure file (.png or .pdf)",
+                "movie": "animation file (.mp4 or .gif)",
+                "export": "output file (.xyz, .dump)"}
+
+
+def _add_where(p: argparse.ArgumentParser, one: str | None = None) -> None:
+    """``--where AXIS=VALUE`` (repeatable); ``one``: what it must select exactly one of."""
+    p.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                   help=f"select exactly one {one} (every axis of the archive)" if one else None)
+
+
+def _add_store(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--store", help="store directory (default: <archive dir>/store)")
+
+
+def _add_archive_io(p: argparse.ArgumentParser, kind: str, *, one: str | None = None,
+                    store: bool = False) -> None:
+    """The archive a command reads and the file of ``kind`` it writes: ``archive``,
+    ``--where`` (``one``: see ``_add_where``), ``--store`` (a command that takes a case's
+    packing from the store), ``-o`` and ``--force``."""
+    p.add_argument("archive")
+    _add_where(p, one)
+    if store:
+        _add_store(p)
+    p.add_argument("-o", "--output", required=True, help=_OUTPUT_HELP[kind])
+    _add_force(p, kind)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from .common import _note_code, _open, _output, _reference, _where
-from .options import _add_force, _level_value, _positive_int
+from .options import _add_archive_io, _level_value, _positive_int
 
 
 def add_parsers(sub: Any) -> None:
@@ -18,7 +18,7 @@ def add_parsers(sub: Any) -> None:
     for kind, text in (("phase", "heat map of the seed mean over two axes"),
                        ("line", "a variable against one axis with error bars")):
         k = psub.add_parser(kind, help=text)
-        k.add_argument("archive")
+        _add_archive_io(k, "figure")
         k.add_argument("--x", required=True, help="axis along x (line: also aspect_ratio, "
                        "1 + (n - 1) spacing / 2 r_g from the aspect and spacing axes)")
         if kind == "phase":
@@ -35,75 +35,46 @@ def add_parsers(sub: Any) -> None:
             k.add_argument("--where-with", action="append", default=[], metavar="AXIS=VALUE",
                            help="selection of the --with archives")
         k.add_argument("--var", default="theta_s", help="variable (default theta_s)")
-        k.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
         k.add_argument("--mean-over", action="append", default=[], metavar="AXIS",
                        help="average these axes first (not the seed axis: it is the spread)")
-        k.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-        _add_force(k, "figure")
         k.set_defaults(func=cmd_plot)
 
     se = psub.add_parser("series", help="a time series per axis level, offset (paper Fig. 4)")
-    se.add_argument("archive")
+    _add_archive_io(se, "figure")
     se.add_argument("--var", default="v_x", help="time-series variable (default v_x)")
     se.add_argument("--axis", default="aspect", help="one curve per value (default aspect)")
     se.add_argument("--offset", type=float, default=0.2, help="vertical offset between curves")
     se.add_argument("--tmax", type=float, help="draw the series up to this time [time]")
-    se.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
-    se.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(se, "figure")
     se.set_defaults(func=cmd_plot_series)
     pk = psub.add_parser("packing", help="positions and Delaunay defects of one case's packing")
-    pk.add_argument("archive")
-    pk.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
-    pk.add_argument("--store", help="store directory (default: <archive dir>/store)")
-    pk.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(pk, "figure")
+    _add_archive_io(pk, "figure", store=True)
     pk.set_defaults(func=cmd_plot_packing)
 
     av = psub.add_parser("avalanche", help="the pile at theta_s coloured by how far each "
                                            "element moved in the failing step")
-    av.add_argument("archive")
-    av.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
-                    help="select exactly one tilt case (every axis of the archive)")
-    av.add_argument("--store", help="store directory (default: <archive dir>/store)")
-    av.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(av, "figure")
+    _add_archive_io(av, "figure", one="tilt case", store=True)
     av.set_defaults(func=cmd_plot_avalanche)
     co = psub.add_parser("collapse", help="a collapse case's trajectories over consecutive "
                                           "intervals, re-run (paper Fig. 3)")
-    co.add_argument("archive")
-    co.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
-                    help="select exactly one collapse case (every axis of the archive)")
-    co.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    _add_archive_io(co, "figure", one="collapse case", store=True)
     co.add_argument("--at", type=float, action="append", metavar="T",
                     help="start of an interval [time] (repeatable: one panel each; default 200)")
     co.add_argument("--span", type=float, default=20.0, help="interval length [time] (20)")
     co.add_argument("--every", type=float, default=1.0, help="trajectory sampling [time] (1)")
-    co.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(co, "figure")
     co.set_defaults(func=cmd_plot_collapse)
     cr = psub.add_parser("creep", help="slope and height against log t of every collapse case "
                                        "(one column per aspect, a colour per --hue level)")
-    cr.add_argument("archive")
+    _add_archive_io(cr, "figure")
     cr.add_argument("--hue", default="floor", help="one colour per value (default floor)")
-    cr.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE")
-    cr.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(cr, "figure")
     cr.set_defaults(func=cmd_plot_creep)
     hi = psub.add_parser("history", help="fraction displaced, kinetic energy (aqs: residual) "
                                          "against the tilt angle, theta_s marked")
-    hi.add_argument("archive")
-    hi.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
-                    help="select exactly one tilt case (every axis of the archive)")
-    hi.add_argument("-o", "--output", required=True, help="figure file (.png or .pdf)")
-    _add_force(hi, "figure")
+    _add_archive_io(hi, "figure", one="tilt case")
     hi.set_defaults(func=cmd_plot_history)
 
     an = sub.add_parser("animate", help="a collapse or a tilt avalanche of one case as mp4 "
                                         "(ffmpeg) or GIF, coloured by displacement")
-    an.add_argument("archive")
-    an.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
-                    help="select exactly one case (every axis of the archive)")
+    _add_archive_io(an, "movie", one="case", store=True)
     an.add_argument("--what", choices=("collapse", "avalanche"),
                     help="default: collapse for a collapse study, avalanche for a tilt")
     an.add_argument("--frames", type=_positive_int,
@@ -120,9 +91,6 @@ def add_parsers(sub: Any) -> None:
                     help="avalanche without --every: at most this long [time] (default 5000)")
     an.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     an.add_argument("--dpi", type=float, default=100.0, help="resolution (default 100)")
-    an.add_argument("--store", help="store directory (default: <archive dir>/store)")
-    an.add_argument("-o", "--output", required=True, help="animation file (.mp4 or .gif)")
-    _add_force(an, "movie")
     an.set_defaults(func=cmd_animate)
 
 

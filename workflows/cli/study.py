@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .options import _count, _positive_int
+from .options import _add_store, _count, _positive_int
 
 if TYPE_CHECKING:  # annotations only: the loader imports the engine (see main)
     from ..study.loader import Study
@@ -20,7 +20,7 @@ def add_parsers(sub: Any) -> None:
     v.add_argument("study", nargs="?", help="study file (TOML)")
     _add_set(v)
     v.add_argument("-o", "--output", help="archive the run would write (locates the store)")
-    v.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    _add_store(v)
     v.add_argument("--workers", type=_positive_int, help="workers for the time estimate")
     v.add_argument("--schema", metavar="PROTOCOL",
                    help="print every key of a study with this protocol, with type and default")
@@ -47,7 +47,7 @@ def add_parsers(sub: Any) -> None:
     r.add_argument("--dry-run", action="store_true",
                    help="print what the run would start (with --cluster: the job script "
                         "dask-jobqueue would submit); run and submit nothing")
-    r.add_argument("--store", help="store directory (default: <archive dir>/store)")
+    _add_store(r)
     r.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip cases already finished in the store (default; --no-resume "
                         "re-runs and replaces them)")
