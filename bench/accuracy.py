@@ -798,8 +798,6 @@ def format_report(res: dict[str, Any]) -> str:
 
 
 # ----------------------------------------------------------------------------- CLI
-HELP = ("work-precision of euler and verlet over dt: collision, trajectories, "
-        "Theta_s")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

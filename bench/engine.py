@@ -864,7 +864,6 @@ def format_report(res: dict) -> str:
 
 
 # --------------------------------------------------------------------------- CLI
-HELP = ("engine element-steps/s on fixed scenes, side by side with LAMMPS")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

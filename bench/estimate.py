@@ -46,7 +46,6 @@ from .study import (
     split_run,
 )
 
-HELP = "validate's expected time (calibrated from the store) against the real run"
 SECOND_SET = ("grid.seed=[4,5,6,7]",)
 RATIO_OK = 2.0  # the target: the estimate within a factor 2 of the real time
 

@@ -16,8 +16,6 @@ from typing import Any
 
 from .common import cpu_timer, emit, jsonable, median, provenance
 
-HELP = "the tilt's failure outputs (engine.failure_measures) against the tilt's own cost"
-
 
 def bench_failure(seeds: int = 2, n_elements: int = 705, reps: int = 3) -> dict[str, Any]:
     """Time the tilt and its failure measures on 3 shapes x 2 preparations x ``seeds``."""

@@ -442,7 +442,6 @@ def format_report(res: dict[str, Any]) -> str:
 
 
 # --------------------------------------------------------------------------- CLI
-HELP = "static friction against LAMMPS gran/hooke/history: trajectories at dt, dt/2, dt/4"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -195,8 +195,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-HELP = "the aqs tilt of Table I's piles: record_all's cost, FIRE against L-BFGS"
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``repose bench minimizer`` (registered by ``bench.cli``)."""

@@ -375,8 +375,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-HELP = "drop preparation schemes against the reference (structure and Theta_s within seed scatter)"
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``repose bench prepare`` (registered by ``bench.cli``)."""

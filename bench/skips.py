@@ -453,9 +453,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join([head, "", *rows])
 
 
-HELP = ("each skip of a scene measured against the same "
-                              "run without it")
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``repose bench skips`` (registered by ``bench.cli``)."""

@@ -107,8 +107,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-HELP = "collapse with sleeping grains against the awake collapse (V_x, slope, CPU)"
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``repose bench sleep`` (registered by ``bench.cli``)."""

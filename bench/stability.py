@@ -687,8 +687,6 @@ def format_report(res: dict[str, Any]) -> str:
 
 
 # ----------------------------------------------------------------------------- CLI
-HELP = ("steps near and past the limit, extreme k_g, gamma, gamma_s; "
-        "measured vs computed limit; a 10^7-step run")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -572,8 +572,6 @@ def format_report(res: dict[str, Any]) -> str:
 
 
 # ----------------------------------------------------------------------------- CLI
-HELP = ("a study on 1 and 2 dask workers, cold and warm "
-                              "Numba cache; Table I split")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

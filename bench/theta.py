@@ -378,8 +378,6 @@ def parse_contact(items: list[str]) -> dict[str, Any]:
     return out
 
 
-HELP = "Theta_s by aqs against the dynamic reference, on the same piles"
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``repose bench theta`` (registered by ``bench.cli``)."""

@@ -43,11 +43,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``repose`` console script; returns the exit code."""
-    from ..archive.query import QueryError
-    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped, WriteFailed
-    from ..plots.figures import PlotError
-    from .streams import StdoutFailed, run_guarded, silence_stdout, stdout_closed
-
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["query"]:
@@ -56,6 +51,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.command = "query"
     else:
         args = parser.parse_args(argv)
+    # after parsing: --help and a typo wait for none of them (numpy, via query and figures)
+    from ..archive.query import QueryError
+    from ..execution.errors import CasesLost, Interrupted, RunError, RunStopped, WriteFailed
+    from ..plots.figures import PlotError
+    from .streams import StdoutFailed, run_guarded, silence_stdout, stdout_closed
+
     if stdout_closed():  # started with standard output closed (repose info A.nc >&-)
         print(f"repose {args.command}: standard output is closed, so nothing could be "
               "written; allowed: an open standard output (a terminal, a pipe, > FILE)",

@@ -111,6 +111,21 @@ def test_package_import_is_light():
     assert out == "[]"
 
 
+def test_help_and_a_typo_import_no_stage():
+    """``repose --help``, ``repose bench --help`` and a mistyped command import neither numpy
+    nor a stage that needs it (nor a benchmark): they answer at once."""
+    code = ("import sys\nfrom workflows.cli import main\n"
+            "for argv in (['--help'], ['bench', '--help'], ['plot', 'packing', '--help'], "
+            "['runn']):\n"
+            "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+            "heavy = [m for m in ('numpy', 'numba', 'xarray', 'dask', 'matplotlib', "
+            "'bench.engine', 'workflows.archive.query') if m in sys.modules]\n"
+            "print(heavy, file=sys.stderr)\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=cli_env(),
+                       capture_output=True, text=True, check=True)
+    assert r.stderr.strip().splitlines()[-1] == "[]"
+
+
 def test_summary_plot_of_a_tilt_archive(tmp_path):
     """`repose run` draws Θs against the grid next to the archive (the README's main job)."""
     import numpy as np
