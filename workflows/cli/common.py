@@ -1,6 +1,6 @@
 """What the ``repose`` commands share when they run: the archive they read (``_open``), the
-``-o`` they write (``_output``), ``--where`` (``_where``), the note on another code version and
-the reference values of ``--ref``/``--paper``.
+``-o`` they write (``_output``), ``--where`` (``_where``), the one case it selects, rebuilt
+(``_locate``), and the reference values of ``--ref``/``--paper`` (``_reference``).
 
 Each helper imports its stage inside (start-up time: see ``main``).
 """
@@ -46,12 +46,18 @@ def _where(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def _note_code(command: str, located: Any) -> None:
-    """Say on stderr when the archive came from another code version (piles recomputed)."""
+def _locate(args: argparse.Namespace, command: str) -> Any:
+    """The one case ``--where`` selects, rebuilt from the archive's study text
+    (``export.frames.locate``); said on stderr when the archive came from another code version
+    (the pile is then recomputed with this one)."""
+    from ..export.frames import locate
+
+    located = locate(args.archive, _where(args.where), args.store)
     if not located.same_code:
         print(f"repose {command}: note: the archive's case id {located.archived_id[:12]} is "
               f"not this code's {located.case.case_id[:12]} (another code version): the pile "
               "is recomputed with this code", file=sys.stderr)
+    return located
 
 
 def _reference(refs: list[tuple[Any, float]] | None, paper: bool,

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .common import _note_code, _output, _where
+from .common import _locate, _output
 from .options import _add_archive_io
 
 
@@ -29,14 +29,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     """A case's pile as extended XYZ (OVITO, ASE) or a LAMMPS dump, recomputed on demand."""
     from dataclasses import replace
 
-    from ..export.frames import case_frames, locate
+    from ..export.frames import case_frames
     from ..export.xyz import write_lammps_dump, write_xyz
 
     target = _output(args, "export")
-    located = locate(args.archive, _where(args.where), args.store)
+    located = _locate(args, "export")
     if located.packing_file is not None:  # an input too: never replaced
         target = replace(target, inputs=(*target.inputs, Path(located.packing_file)))
-    _note_code("export", located)
     frames = case_frames(located, args.what)
     out = Path(args.output)
     fmt = args.format or ("lammps" if out.suffix in (".dump", ".lammpstrj") else "xyz")

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .common import _note_code, _open, _output, _reference, _where
+from .common import _locate, _open, _output, _reference, _where
 from .options import _add_archive_io, _level_value, _positive_int
 
 
@@ -165,15 +165,13 @@ def cmd_plot_packing(args: argparse.Namespace) -> int:
 
 def cmd_animate(args: argparse.Namespace) -> int:
     """A collapse or a tilt avalanche of one case as mp4 or GIF, displacement-coloured."""
-    from ..export.frames import locate
     from ..plots.animation import write_animation, writer_for
     from ..plots.motion import avalanche_clip, collapse_clip
 
     writer_for(Path(args.output), args.fps)  # a bad suffix or fps before minutes of work
     target = _output(args, "movie")
     _open(args)  # says so on stderr when the archive is partial
-    located = locate(args.archive, _where(args.where), args.store)
-    _note_code("animate", located)
+    located = _locate(args, "animate")
     what = args.what or ("collapse" if located.case.spec.protocol.name == "collapse"
                          else "avalanche")
     if what == "collapse":
@@ -189,15 +187,13 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
 def cmd_plot_collapse(args: argparse.Namespace) -> int:
     """The paper's Fig. 3: a collapse case's trajectories over consecutive intervals."""
-    from ..export.frames import locate
     from ..plots.animation import trajectories_figure
     from ..plots.history import save_figure
     from ..plots.motion import collapse_window
 
     target = _output(args, "figure")
     ds = _open(args)
-    located = locate(args.archive, _where(args.where), args.store)
-    _note_code("plot collapse", located)
+    located = _locate(args, "plot collapse")
     clips = [collapse_window(located, t, args.span, args.every) for t in args.at or [200.0]]
     print(save_figure(trajectories_figure(clips), target, ds))
     return 0
@@ -217,15 +213,13 @@ def cmd_plot_creep(args: argparse.Namespace) -> int:
 
 def cmd_plot_avalanche(args: argparse.Namespace) -> int:
     """The pile at Θs coloured by how far each element moved in the failing step."""
-    from ..export.frames import locate
     from ..plots.animation import avalanche_figure
     from ..plots.history import save_figure
     from ..plots.motion import failing_step
 
     target = _output(args, "figure")
     ds = _open(args)
-    located = locate(args.archive, _where(args.where), args.store)
-    _note_code("plot avalanche", located)
+    located = _locate(args, "plot avalanche")
     fig = avalanche_figure(failing_step(located), float(located.case.spec.contact.radius),
                            located.case.label())
     print(save_figure(fig, target, ds))
