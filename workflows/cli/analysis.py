@@ -1,6 +1,5 @@
 """``repose ordering``, ``angles``, ``convergence``, ``reference`` and ``robustness``: stage 4,
-the analyses of an archive.
-"""
+the analyses of an archive."""
 
 from __future__ import annotations
 

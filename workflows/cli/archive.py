@@ -1,5 +1,4 @@
-"""``repose query``, ``info``, ``ls`` and ``compare``: stage 3, the archive and the store.
-"""
+"""``repose query``, ``info``, ``ls`` and ``compare``: stage 3, the archive and the store."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""``repose export``: stage 5, a case's pile as extended XYZ or a LAMMPS dump.
-"""
+"""``repose export``: stage 5, a case's pile as extended XYZ or a LAMMPS dump."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""``repose plot …`` and ``repose animate``: stage 5, the figures and movies of an archive.
-"""
+"""``repose plot …`` and ``repose animate``: stage 5, the figures and movies of an archive."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""``repose report``: stage 5, one HTML page of an archive.
-"""
+"""``repose report``: stage 5, one HTML page of an archive."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""``repose validate`` and ``repose run``: stage 1 (the study file) and stage 2 (its run).
-"""
+"""``repose validate`` and ``repose run``: stage 1 (the study file) and stage 2 (its run)."""
 
 from __future__ import annotations
 
