@@ -54,17 +54,14 @@ RATIO_OK = 2.0  # the issue's target: the estimate within a factor 2 of the real
 def expected(study_path: str | Path, overrides: Sequence[str], store: Path,
              workers: int) -> dict[str, Any]:
     """What ``repose validate`` expects of a study on this store, in seconds."""
-    from workflows.execution.packings import packing_path
     from workflows.execution.store import Store
     from workflows.study.estimate import DEFAULT_RATE, StoreState, estimate, from_store
     from workflows.study.loader import load_study
 
     study = load_study(str(study_path), list(overrides))
     state = StoreState()
-    if (store / "cases").is_dir():
-        st = Store(store, clean=False)
-        state = from_store(st, (c.case_id for c in study.cases), study.stage_ids,
-                           lambda s: packing_path(st.packings_dir, s).exists())
+    if Store.at(store).exists():
+        state = from_store(Store.at(store), (c.case_id for c in study.cases), study.stage_ids)
     est = estimate([(c.case_id, c.stage_id, c.spec) for c in study.cases], state.calibration,
                    workers, DEFAULT_RATE, state.done, state.stages_done)
     seen: set[str] = set()

@@ -60,7 +60,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from workflows.execution.packings import load_packing, packing_path
+from workflows.execution.packings import load_packing
+from workflows.execution.store import Store, default_store
 
 from .common import REPO, emit, jsonable, log_stderr, median, provenance
 
@@ -135,14 +136,14 @@ def read_tasks(archive: str | Path, store: str | Path | None) -> dict[str, Any]:
     n = flat["case_id"].size
     rows = [{k: (a[i].item() if hasattr(a[i], "item") else a[i]) for k, a in flat.items()}
             for i in range(n)]
-    store_path = Path(store) if store is not None else None
+    st = Store.at(store) if store is not None else None
     cases, stages, seen = [], [], set()
     for row in rows:
         if str(row.get("status")) == "missing":
             continue
         case = {"values": row, "start": math.nan, "end": math.nan, "pid": 0}
-        if store_path is not None:
-            f = store_path / "cases" / f"{row['case_id']}.json"
+        if st is not None:
+            f = st.path(str(row["case_id"]))
             if f.exists():
                 rec = json.loads(f.read_text(encoding="utf-8"))
                 case.update(start=_timestamp(rec["started"]), end=_timestamp(rec["finished"]),
@@ -153,7 +154,7 @@ def read_tasks(archive: str | Path, store: str | Path | None) -> dict[str, Any]:
             seen.add(sid)
             stage = {"values": {k: v for k, v in row.items() if k.startswith("prep_")},
                      "start": math.nan, "end": math.nan, "pid": 0}
-            p = packing_path(store_path / "packings", sid) if store_path is not None else None
+            p = st.packing_path(sid) if st is not None else None
             if p is not None and p.exists():
                 rec = load_packing(p)
                 stage.update(start=_timestamp(rec.started), end=_timestamp(rec.finished),
@@ -291,7 +292,7 @@ def timed_run(study: str | Path, overrides: Sequence[str], workers: int, root: P
         raise RuntimeError(f"{label}: {reused} cases and {stages_reused} packings reused, "
                            f"{n_run} of {n_cases} run; allowed: every case computed")
     warm = _WARM.search(proc.stderr)
-    tasks = read_tasks(archive, root / "store")
+    tasks = read_tasks(archive, default_store(archive))
     split = split_run(tasks, workers, window=(launch, end),
                       numba_warm_s=float(warm.group(1)) if warm else None)
     return {"label": label, "workers": workers, "wall_s": wall,

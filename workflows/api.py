@@ -241,9 +241,8 @@ def estimate(study: str | Path | Study, archive: str | Path | None = None, *,
         store: the store (default ``<archive dir>/store``).
         workers: workers assumed (default: one per core).
     """
-    from .execution.execute import default_store, default_workers
-    from .execution.packings import packing_path
-    from .execution.store import Store
+    from .execution.execute import default_workers
+    from .execution.store import Store, default_store
     from .study.estimate import DEFAULT_RATE, StoreState, from_store
     from .study.estimate import estimate as expected_time
 
@@ -260,10 +259,8 @@ def estimate(study: str | Path | Study, archive: str | Path | None = None, *,
     archive = Path(archive) if archive else default_archive(study)
     root = Path(store) if store else default_store(archive)
     state = StoreState()
-    if (root / "cases").is_dir():
-        st = Store(root, clean=False, create=False)
-        state = from_store(st, (c.case_id for c in study.cases), study.stage_ids,
-                           lambda s: packing_path(st.packings_dir, s).exists())
+    if Store.at(root).exists():
+        state = from_store(Store.at(root), (c.case_id for c in study.cases), study.stage_ids)
     measured = state.calibration.speed()
     n = workers or default_workers()
     expected = expected_time([(c.case_id, c.stage_id, c.spec) for c in study.cases],
@@ -449,7 +446,8 @@ def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
 
     from .analysis.structure import analyze_packing
     from .archive.query import QueryError, select
-    from .execution.packings import load_packing, packing_path
+    from .execution.packings import load_packing
+    from .execution.store import Store, default_store
     from .plots.figures import case_text
 
     ds = select(_dataset(archive), where or {})
@@ -462,9 +460,9 @@ def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
         if not source:
             raise QueryError("store: needed for a Dataset that was not read from a file; "
                              "allowed: the store folder (store=…)")
-        store = Path(source).parent / "store"
+        store = default_store(source)
     packing = Packing.from_arrays(
-        load_packing(packing_path(Path(store) / "packings", stages[0])).arrays or {})
+        load_packing(Store.at(store).packing_path(stages[0])).arrays or {})
     return CasePacking(packing, analyze_packing(packing), packing.radius, case_text(ds))
 
 

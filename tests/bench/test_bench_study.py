@@ -13,6 +13,7 @@ import xarray as xr
 from bench import study as bs
 from bench.common import jsonable
 from workflows.cli import build_parser
+from workflows.execution.store import Store
 
 pytestmark = pytest.mark.cluster
 
@@ -44,8 +45,8 @@ def test_quick_runs_compute_every_case_on_one_and_two_workers(quick):
         _adds_up(r["split"])
         assert r["wall_s"] >= r["run_study_s"] > 0
     # each run wrote its own fresh store
-    assert len(list((work / "w1_rep0" / "store" / "cases").glob("*.json"))) == 4
-    assert len(list((work / "w2_rep0" / "store" / "cases").glob("*.json"))) == 4
+    assert len(Store.at(work / "w1_rep0" / "store").record_files()) == 4
+    assert len(Store.at(work / "w2_rep0" / "store").record_files()) == 4
     assert res["compile_probe"]["load_s"] > 0
     assert isinstance(res["machine_idle"], bool)
     json.dumps(jsonable(res), allow_nan=False)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..execution.records import STATUSES, Record
+from ..execution.store import Store
 from .query import QueryError, format_frame
 
 STATUS_ORDER = (*STATUSES, "missing")
@@ -100,17 +101,15 @@ def describe_store(root: str | Path) -> str:
     import pandas as pd
 
     root = Path(root)
-    cases_dir, packings_dir = root / "cases", root / "packings"
-    if not cases_dir.is_dir():
+    store = Store.at(root)
+    if not store.exists():
         raise QueryError(f"{root}: not a store (no cases/ directory); allowed: the store of a "
                          "run, by default <archive dir>/store")
     rows = []
     case_bytes = 0
     stages: set[str] = set()
     unreadable = 0
-    for f in sorted(cases_dir.glob("*.json")):
-        if f.name.startswith("."):
-            continue
+    for f in store.record_files():
         case_bytes += f.stat().st_size
         try:
             d = json.loads(f.read_text(encoding="utf-8"))
@@ -126,8 +125,7 @@ def describe_store(root: str | Path) -> str:
                      "protocol": params.get("study.protocol", "?"),
                      "code": d.get("code", "?"), "status": status,
                      "finished": d.get("finished", ""), "bytes": f.stat().st_size})
-    packs = [p for p in sorted(packings_dir.glob("*.nc")) if not p.name.startswith(".")] \
-        if packings_dir.is_dir() else []
+    packs = store.packing_files()
     pack_bytes = sum(p.stat().st_size for p in packs)
     lines = [f"{root}: {len(rows)} cases ({_size(case_bytes)}), {len(packs)} packings "
              f"({_size(pack_bytes)})"]

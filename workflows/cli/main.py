@@ -180,9 +180,9 @@ def _path_problems(study: Study, archive: Path, store_root: Path, store_given: b
     checks = [lambda: check_paths(study, archive, store_root, store_given, make=False,
                                   option="-o" if output_given else "the default -o"),
               lambda: check_store_folder(store_root, label)]
-    if cases_to_run and (store_root / "cases").is_dir():
+    if cases_to_run and Store.at(store_root).exists():
         checks.append(lambda: check_store_writable(
-            Store(store_root, clean=False, create=False), label))
+            Store.at(store_root), label))
     for check in checks:
         try:
             check()
@@ -306,7 +306,7 @@ def _dry_run(args: argparse.Namespace, study: Study, archive: Path, batch: Any) 
 
     store_root = Path(args.store).absolute() if args.store else default_store(archive)
     ids = {c.case_id for c in study.cases}
-    done = Store(store_root, clean=False).done_ids() if (store_root / "cases").is_dir() else set()
+    done = Store.at(store_root).done_ids()
     n_todo = len(ids) if not args.resume else len(ids - done)
     print(f"study {study.name}: {len(ids)} cases, {len(ids) - n_todo} already in {store_root}, "
           f"{n_todo} to run (archive {archive})")

@@ -39,7 +39,7 @@ from ..study.case import CaseSpec
 from . import packings
 from .errors import StoreGone, WriteFailed
 from .records import Record, failure_kind
-from .store import LOCKS_DIR, CorruptRecord, Store
+from .store import CorruptRecord, Store
 from .tasks import run_case, run_stage
 
 
@@ -49,9 +49,9 @@ def lock_path(store_root: str | Path, key: str) -> Path:
     (FileNotFoundError; ``claimed`` reports it as the store gone). A worker claims its next
     case right after writing a record, which is when a test (or a user) sees the record and
     moves the folder: with ``parents=True`` here, that run made ``STUDY/store/locks`` anew."""
-    d = Path(store_root) / LOCKS_DIR
-    d.mkdir(exist_ok=True)
-    return d / f"{key}.lock"
+    path = Store.at(store_root).lock_path(key)
+    path.parent.mkdir(exist_ok=True)
+    return path
 
 
 def claim(store_root: str | Path, key: str) -> FileLock:
@@ -67,22 +67,23 @@ def claimed(store_root: str | Path, key: str) -> Iterator[None]:
         StoreGone: the store's folder is not there (any more).
         WriteFailed: the lock file cannot be made or locked (a read-only store).
     """
-    cases = Path(store_root) / "cases"
-    if not cases.is_dir():
-        raise StoreGone(Path(store_root), f"{cases} is missing")
-    before = _inodes(Path(store_root))
+    store = Store.at(store_root)
+    cases = store.cases_dir
+    if not store.exists():
+        raise StoreGone(store.root, f"{cases} is missing")
+    before = _inodes(store.root)
     try:
         lock = claim(store_root, key)
         lock.acquire()
     except FileNotFoundError as e:  # moved or deleted between the check and the lock
-        raise StoreGone(Path(store_root), f"{cases} is missing") from e
+        raise StoreGone(store.root, f"{cases} is missing") from e
     except OSError as e:
         raise WriteFailed(e.errno, e.strerror or str(e),
-                          str(e.filename or Path(store_root) / LOCKS_DIR)) from e
-    if not cases.is_dir():  # gone between lock_path and acquire, which makes its folders anew
+                          str(e.filename or store.locks_dir)) from e
+    if not store.exists():  # gone between lock_path and acquire, which makes its folders anew
         lock.release()
         _unmake(Path(lock.lock_file), before)
-        raise StoreGone(Path(store_root), f"{cases} is missing")
+        raise StoreGone(store.root, f"{cases} is missing")
     try:
         yield
     finally:
@@ -140,7 +141,7 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
     Returns:
         (the record, True when it was another run's record, reused).
     """
-    store = Store(store_root, clean=False, create=False)
+    store = Store.at(store_root)
     with claimed(store_root, case_id):
         try:
             old = store.get(case_id)
@@ -170,7 +171,7 @@ def run_stage_claimed(store_root: str, spec: CaseSpec, stage_id: str) -> tuple[R
     Returns:
         (the stage record, True when it was another run's packing, loaded).
     """
-    path = packings.packing_path(Path(store_root) / "packings", stage_id)
+    path = Store.at(store_root).packing_path(stage_id)
     with claimed(store_root, stage_id):
         if path.exists():
             try:

@@ -85,7 +85,7 @@ from .errors import (
 )
 from .progress import Progress
 from .records import Record
-from .store import CorruptRecord, Store
+from .store import CorruptRecord, Store, default_store
 
 if TYPE_CHECKING:  # clusters imports dask-jobqueue, and this module (WORKER_ENV)
     from .clusters import BatchCluster, JobPlan
@@ -104,11 +104,6 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
-
-
-def default_store(archive_path: str | Path) -> Path:
-    """The store next to an archive: ``<archive dir>/store`` (shared by every study there)."""
-    return Path(archive_path).resolve().parent / "store"
 
 
 @dataclass
@@ -227,7 +222,7 @@ def open_store(root: Path, label: str) -> Store:
     try:
         return Store(root)
     except OSError as e:
-        if not (root / "cases").is_dir():
+        if not Store.at(root).exists():
             raise RunError(f"{label}: cannot make {e.filename or root}: {e.strerror or e}; "
                            "allowed: a writable folder") from e
         return Store(root, create=False)
@@ -519,7 +514,7 @@ def run_study(
                                  "archive")
         damaged = {b.path.stem for b in left_out}
         gone = sorted(had - set(records) - damaged)
-        if not store.cases_dir.is_dir() and not isinstance(fault, StoreGone):
+        if not store.exists() and not isinstance(fault, StoreGone):
             fault = StoreGone(store.root, f"{store.cases_dir} is missing")
         elif gone and not isinstance(fault, StoreGone):
             fault = StoreGone(store.root, f"{len(gone)} of the {len(had)} records this run "
@@ -555,7 +550,7 @@ def run_study(
 
 
 def _stage_record(store: Store, stage_id: str) -> Record | None:
-    path = packings.packing_path(store.packings_dir, stage_id)
+    path = store.packing_path(stage_id)
     if not path.exists():
         return None
     try:

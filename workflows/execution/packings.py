@@ -99,8 +99,3 @@ def load_packing(path: str | Path) -> Record:
         rec = Record.from_dict(json.loads(ds.attrs["stage_record"]))
     rec.arrays = arrays
     return rec
-
-
-def packing_path(directory: str | Path, stage_id: str) -> Path:
-    """Where the packing of a stage lives in a store's packings directory."""
-    return Path(directory) / f"{stage_id}.nc"

@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import math
 import os
 import time
 from collections.abc import Iterable
@@ -40,8 +39,16 @@ from .records import STATUSES, Record
 
 TMP_SUFFIX = ".tmp"
 CHECKSUM_KEY = "sha256"
+CASES_DIR = "cases"
+PACKINGS_DIR = "packings"
 CORRUPT_DIR = "corrupt"
 LOCKS_DIR = "locks"
+STORE_DIR = "store"
+
+
+def default_store(archive_path: str | Path) -> Path:
+    """The store next to an archive: ``<archive dir>/store`` (shared by every study there)."""
+    return Path(archive_path).resolve().parent / STORE_DIR
 
 
 class CorruptRecord(KeyError):
@@ -159,7 +166,12 @@ def fsync_dir(directory: Path) -> None:
 
 
 class Store:
-    """A directory of finished case records (see the module docstring).
+    """A directory of finished case records (see the module docstring), and the one place
+    that knows the store's layout: every other module asks it for a path.
+
+    Layout of ``root``: ``cases/<case id>.json`` (``path``, ``record_files``),
+    ``packings/<stage id>.nc`` (``packing_path``, ``packing_files``), ``locks/<id>.lock``
+    (``lock_path``, the claims), ``corrupt/<case id>.<time>.json`` (``set_aside``).
 
     Args:
         root: the store directory; ``root/cases``, ``root/packings`` and ``root/locks`` are
@@ -172,15 +184,26 @@ class Store:
 
     def __init__(self, root: str | Path, clean: bool = True, create: bool = True) -> None:
         self.root = Path(root)
-        self.cases_dir = self.root / "cases"
-        self.packings_dir = self.root / "packings"
+        self.cases_dir = self.root / CASES_DIR
+        self.packings_dir = self.root / PACKINGS_DIR
         self.locks_dir = self.root / LOCKS_DIR
+        self.corrupt_dir = self.root / CORRUPT_DIR
         if create:
             for d in (self.cases_dir, self.packings_dir, self.locks_dir):
                 if not d.is_dir():  # a read-only store that has them all is opened as it is
                     d.mkdir(parents=True, exist_ok=True)
         if clean:
             self._remove_stray_tmp()
+
+    @classmethod
+    def at(cls, root: str | Path) -> Store:
+        """The store at ``root`` as it is: nothing made, nothing cleaned (to look at it, or to
+        work in it from a worker)."""
+        return cls(root, clean=False, create=False)
+
+    def exists(self) -> bool:
+        """Whether ``root`` holds a store (its ``cases`` folder)."""
+        return self.cases_dir.is_dir()
 
     def _remove_stray_tmp(self) -> None:
         for d in (self.cases_dir, self.packings_dir):
@@ -192,11 +215,32 @@ class Store:
                     f.unlink()
 
     def path(self, case_id: str) -> Path:
+        """The record file of a case."""
         return self.cases_dir / f"{case_id}.json"
+
+    def packing_path(self, stage_id: str) -> Path:
+        """The packing file of a stage (``packings.save_packing`` writes it)."""
+        return self.packings_dir / f"{stage_id}.nc"
+
+    def has_packing(self, stage_id: str) -> bool:
+        return self.packing_path(stage_id).exists()
+
+    def lock_path(self, key: str) -> Path:
+        """The lock file of a case or stage id (``claims``; its folder is not made here)."""
+        return self.locks_dir / f"{key}.lock"
+
+    def record_files(self) -> list[Path]:
+        """The finished record files, sorted (no temporary files); none when there is no
+        store."""
+        return sorted(p for p in self.cases_dir.glob("*.json") if not p.name.startswith("."))
+
+    def packing_files(self) -> list[Path]:
+        """The saved packing files, sorted (no temporary files)."""
+        return sorted(p for p in self.packings_dir.glob("*.nc") if not p.name.startswith("."))
 
     def done_ids(self) -> set[str]:
         """Ids of every case with a finished record (ok, failed or unstable)."""
-        return {p.stem for p in self.cases_dir.glob("*.json") if not p.name.startswith(".")}
+        return {p.stem for p in self.record_files()}
 
     def has(self, case_id: str) -> bool:
         return self.path(case_id).exists()
@@ -220,7 +264,7 @@ class Store:
         """Move a case's (damaged) record to ``ROOT/corrupt/`` so it is computed again; the
         new path, or None when there was no file. Call it under the case's claim."""
         src = self.path(case_id)
-        dst = self.root / CORRUPT_DIR / f"{src.stem}.{time.strftime('%Y%m%dT%H%M%S')}.json"
+        dst = self.corrupt_dir / f"{src.stem}.{time.strftime('%Y%m%dT%H%M%S')}.json"
         dst.parent.mkdir(parents=True, exist_ok=True)
         try:
             os.replace(src, dst)
@@ -260,35 +304,6 @@ class Store:
             raise ValueError(f"Store.put: record kind {record.kind!r}; allowed: 'case'")
         return write_atomic(self.path(record.id), encode_record(record.to_dict()),
                             replace=replace)
-
-    def measured(self, limit: int = 500) -> tuple[float | None, float | None]:
-        """(median element-steps/s, median element-steps per case incl. its preparation) of
-        the stored ok cases, for cost estimates; None where nothing is stored."""
-        rates, costs = [], []
-        for p in sorted(self.cases_dir.glob("*.json"))[:limit]:
-            try:
-                d = json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                continue
-            if d.get("status") != "ok":
-                continue
-            v = d.get("values", {})
-            steps, t = v.get("element_steps"), v.get("run_time")
-            prep, prep_t = v.get("prep_element_steps", 0.0), v.get("prep_wall_time", 0.0)
-            if not all(isinstance(x, int | float) and math.isfinite(x)
-                       for x in (steps, t, prep, prep_t)):
-                continue
-            costs.append(steps + prep)
-            if t + prep_t > 0.05 and steps + prep > 0:
-                rates.append((steps + prep) / (t + prep_t))
-        return _median(rates), _median(costs)
-
-
-def _median(xs: list[float]) -> float | None:
-    if not xs:
-        return None
-    xs = sorted(xs)
-    return xs[len(xs) // 2]
 
 
 def _pid_alive(pid: int) -> bool:

@@ -24,7 +24,8 @@ import engine
 
 from ..archive.dataset import open_archive
 from ..archive.query import QueryError, select
-from ..execution.packings import load_packing, packing_path
+from ..execution.packings import load_packing
+from ..execution.store import Store, default_store
 from ..study.grid import Case
 from ..study.loader import loads_study
 from .xyz import Frame
@@ -83,8 +84,7 @@ def locate(archive: str | Path, where: Mapping[str, str], store: str | Path | No
     case = next(c for c in study.cases if c.index == index)
     archived = str(np.asarray(full["case_id"].values)[index]) if index else str(
         full["case_id"].values)
-    root = Path(store) if store else Path(archive).resolve().parent / "store"
-    path = packing_path(root / "packings", case.stage_id)
+    path = Store.at(store or default_store(archive)).packing_path(case.stage_id)
     spec = case.spec
     if path.exists():
         packing = engine.Packing.from_arrays(dict(load_packing(path).arrays or {}))

@@ -32,7 +32,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from pathlib import Path
+from typing import Any, Protocol
 
 from .case import CaseSpec, build_spec
 from .schema import build_schema
@@ -251,6 +252,16 @@ class Estimate:
 RECORDS_CALIBRATED = 400  # newest records read for a calibration (a big store has 10^4)
 
 
+class StoreView(Protocol):
+    """What an estimate reads of an ``execution.store.Store`` (a stage below it, so named by
+    what it offers)."""
+
+    def done_ids(self) -> set[str]: ...
+    def path(self, case_id: str) -> Path: ...
+    def has_packing(self, stage_id: str) -> bool: ...
+    def records(self, case_ids: Iterable[str]) -> Mapping[str, Any]: ...
+
+
 @dataclass(frozen=True)
 class StoreState:
     """What a store says about a study: its cases done, its packings saved, the calibration."""
@@ -260,15 +271,14 @@ class StoreState:
     calibration: Calibration = field(default_factory=Calibration)
 
 
-def from_store(store: Any, case_ids: Iterable[str], stage_ids: Iterable[str],
-               packing_exists: Any, limit: int = RECORDS_CALIBRATED) -> StoreState:
+def from_store(store: StoreView, case_ids: Iterable[str], stage_ids: Iterable[str],
+               limit: int = RECORDS_CALIBRATED) -> StoreState:
     """The study's done cases and saved packings, and the calibration from the ``limit``
     newest records of any study in the store.
 
     Args:
-        store: an ``execution.store.Store`` (``done_ids``, ``path``, ``records``).
+        store: the store.
         case_ids, stage_ids: the study's.
-        packing_exists: stage id -> whether its packing is saved.
     """
     ids = store.done_ids()
 
@@ -280,7 +290,7 @@ def from_store(store: Any, case_ids: Iterable[str], stage_ids: Iterable[str],
 
     newest = sorted(ids, key=mtime, reverse=True)[:limit]
     return StoreState(frozenset(c for c in case_ids if c in ids),
-                      frozenset(s for s in stage_ids if packing_exists(s)),
+                      frozenset(s for s in stage_ids if store.has_packing(s)),
                       calibrate(sample(r) for r in store.records(newest).values()))
 
 

@@ -10,6 +10,7 @@ from workflows.archive.query import QueryError
 from workflows.archive.summary import describe_archive, describe_store
 from workflows.cli.main import main
 from workflows.execution import execute
+from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
 
@@ -51,4 +52,4 @@ def test_ls_counts_cases_per_study_and_packings(run_dir, tmp_path, capsys):
     assert "packings: 4, 4 used by the cases above, 0 by none" in out
     with pytest.raises(QueryError, match="not a store"):
         describe_store(tmp_path)
-    assert not (tmp_path / "cases").exists()  # looking did not create one
+    assert not Store.at(tmp_path).exists()  # looking did not create one

@@ -16,6 +16,7 @@ from study_helpers import REPO, cli_env
 
 from workflows.execution import execute
 from workflows.execution.claims import lock_path
+from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
 SEEDS = ["--set", "grid.seed=[0,1,2]"]  # 6 cases of the tiny study
@@ -48,7 +49,7 @@ def test_two_runs_at_once_on_one_store_compute_every_case_once(tiny_path, tmp_pa
     assert sum(run for _n, _r, run in counts) == 6, counts
     prepared = [int(re.search(r"(\d+) packings prepared", o)[1]) for o in outs]
     assert sum(prepared) == 6, prepared  # one packing per seed and aspect, each made once
-    records = [json.loads(f.read_text()) for f in (store / "cases").glob("*.json")]
+    records = [json.loads(f.read_text()) for f in Store.at(store).record_files()]
     assert len(records) == 6 and all(r["status"] == "ok" for r in records)
     pids = {p.pid for p in procs}
     assert {r["pid"] for r in records} <= pids  # computed by the runs themselves (workers=0)
@@ -98,8 +99,8 @@ def test_a_store_moved_while_its_lock_is_taken_is_not_made_again(tmp_path, monke
 
     folder, moved = tmp_path / "study", tmp_path / "moved"
     store = folder / "store"
-    for d in ("cases", "locks"):
-        (store / d).mkdir(parents=True)
+    for d in (Store.at(store).cases_dir, Store.at(store).locks_dir):
+        d.mkdir(parents=True)
     (tmp_path / "keep").mkdir()  # a folder of the user's beside it
 
     class MovingLock(RealLock):
@@ -112,4 +113,4 @@ def test_a_store_moved_while_its_lock_is_taken_is_not_made_again(tmp_path, monke
     with pytest.raises(StoreGone), claims.claimed(store, "abc"):
         pass
     assert not folder.exists()  # the lock made study/store/locks again; all of it removed
-    assert (moved / "store" / "cases").is_dir() and (tmp_path / "keep").is_dir()
+    assert Store.at(moved / "store").exists() and (tmp_path / "keep").is_dir()

@@ -18,6 +18,7 @@ from workflows.execution import clusters
 from workflows.execution.clusters import BatchCluster, plan, walltime_seconds
 from workflows.execution.errors import RunError
 from workflows.execution.execute import WORKER_ENV
+from workflows.execution.store import Store
 
 # dask-jobqueue's defaults loaded before any dask.config.set: leaving a set that began before
 # they were loaded drops them with everything else it did not find
@@ -148,7 +149,7 @@ def test_cli_dry_run_prints_the_job_script_and_submits_nothing(tmp_path):
     assert "would run on PBSCluster (dask-jobqueue): 0 to 1 jobs" in r.stdout, r.stdout
     assert "#PBS -q workq" in r.stdout and "#PBS -l walltime=02:00:00" in r.stdout
     assert "--nworkers 4" in r.stdout and "leave by 117.5 min (walltime 02:00:00)" in r.stdout
-    assert not (tmp_path / "a.nc").exists() and not (tmp_path / "s" / "cases").exists()
+    assert not (tmp_path / "a.nc").exists() and not Store.at(tmp_path / "s").exists()
 
 
 def test_cli_dry_run_without_a_batch_cluster_says_where_it_would_run(tmp_path):

@@ -23,7 +23,7 @@ from workflows.study.loader import load_study
 
 def file_state(store: Path) -> dict[str, tuple[int, int, bytes]]:
     return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes())
-            for p in (store / "cases").glob("*.json")}
+            for p in Store.at(store).record_files()}
 
 
 def test_write_atomic_keeps_existing_unless_replace(tmp_path):
@@ -76,7 +76,7 @@ def test_rerun_runs_nothing_and_widened_grid_runs_only_new_cases(tiny_path, tmp_
     more = load_study(tiny_path, ["grid.seed=[0,1]", "grid.rate=[0.2,0.3]"])
     r4 = execute.run_study(more, tmp_path / "b.nc", workers=0, stream=None)
     assert (r4.n_run, r4.n_reused, r4.n_stages_prepared, r4.n_stages_reused) == (4, 4, 0, 4)
-    assert len(list((tmp_path / "store" / "packings").glob("*.nc"))) == 4
+    assert len(Store.at(tmp_path / "store").packing_files()) == 4
 
 
 def test_retry_failed_replaces_only_failed_records(tiny_path, tmp_path):
@@ -104,7 +104,7 @@ def test_sigkill_mid_study_then_resume_loses_nothing(tiny_path, tmp_path):
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((store / "cases").glob("*.json"))) >= 3:
+            if len(Store.at(store).record_files()) >= 3:
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the run finished before it could be killed"

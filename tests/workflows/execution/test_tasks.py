@@ -9,6 +9,7 @@ import pytest
 
 from workflows.archive.dataset import open_archive
 from workflows.execution import execute, tasks
+from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
 
@@ -110,7 +111,7 @@ def test_prepare_protocol_gives_the_packing_and_its_structure(tmp_path):
     assert ds.status.item() == "ok"
     assert ds.prep_n_elements.item() == 40 and 0.0 <= ds.p_d.item() <= 1.0
     assert "theta_s" not in ds and ds.element_steps.item() == 0.0
-    pk = list((tmp_path / "store" / "packings").glob("*.nc"))
+    pk = Store.at(tmp_path / "store").packing_files()
     assert [p.stem for p in pk] == [ds.stage_id.item()]
 
 

@@ -10,17 +10,20 @@ from pathlib import Path
 
 from study_helpers import DATA
 
+from workflows.execution.store import Store
+
 FAULTS = DATA / "faults.toml"  # 12 aqs cases, ~0.5 s each on one core
 
 
-def lock_holders(lock_dir: Path) -> dict[str, set[int]]:
-    """Lock file stem (case or stage id) -> pids holding its flock now, from /proc/locks.
+def lock_holders(store: Path) -> dict[str, set[int]]:
+    """Lock file stem (case or stage id) -> pids holding its flock now in a store's locks
+    folder (none when it has none), from /proc/locks.
 
     A line reads ``1: FLOCK  ADVISORY  WRITE 1234 00:2f:56789 0 EOF`` (the holder's pid, then
     device major:minor in hex and the inode); waiters are marked ``->`` and left out.
     """
     by_inode: dict[tuple[int, int, int], str] = {}
-    for p in Path(lock_dir).glob("*.lock"):
+    for p in Store.at(store).locks_dir.glob("*.lock"):
         try:
             st = p.stat()
         except FileNotFoundError:
@@ -42,7 +45,7 @@ def lock_holders(lock_dir: Path) -> dict[str, set[int]]:
 def record_files(store: Path) -> dict[str, tuple[int, int, bytes]]:
     """Record file name -> (inode, mtime [ns], bytes): a record rewritten changes all three."""
     out = {}
-    for p in (Path(store) / "cases").glob("*.json"):
+    for p in Store.at(store).record_files():
         st = p.stat()
         out[p.name] = (st.st_ino, st.st_mtime_ns, p.read_bytes())
     return out

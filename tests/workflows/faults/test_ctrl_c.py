@@ -17,6 +17,7 @@ from fault_helpers import FAULTS, lock_holders
 from study_helpers import REPO, cli_env
 
 from workflows.archive.dataset import open_archive
+from workflows.execution.store import Store
 
 pytestmark = [pytest.mark.faults, pytest.mark.cluster]
 
@@ -48,8 +49,8 @@ def test_ctrl_c_or_sigterm_stops_the_run_cleanly(tmp_path, sig, moment):
                 if "numba cache warm" in log.read_text():
                     break
             else:  # a case finished and a worker runs another one now
-                done = list((store / "cases").glob("*.json"))
-                held = lock_holders(store / "locks") if (store / "locks").exists() else {}
+                done = Store.at(store).record_files()
+                held = lock_holders(store)
                 if done and any(pids - {proc.pid} for pids in held.values()):
                     break
             time.sleep(0.02)
@@ -73,7 +74,7 @@ def test_ctrl_c_or_sigterm_stops_the_run_cleanly(tmp_path, sig, moment):
     assert m and m[2] == str(out), err
     assert f"finished cases are in the store {store}" in err
     ds = open_archive(out)  # a complete repose archive, readable
-    n_records = len(list((store / "cases").glob("*.json")))
+    n_records = len(Store.at(store).record_files())
     assert int((ds.status == "ok").sum()) == int(m[1]) == n_records
     if moment == "mid-case":
         assert 1 <= n_records < 12

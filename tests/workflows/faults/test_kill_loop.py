@@ -42,7 +42,7 @@ def _epoch(iso: str) -> float:
 
 def _phases(store: Path, t0: float, t1: float) -> tuple[float, float, float]:
     """(start-up, cases, archive and exit) [s] of an uninterrupted run, from its records."""
-    recs = Store(store, clean=False).records(p.stem for p in (store / "cases").glob("*.json"))
+    recs = Store(store, clean=False).records(p.stem for p in Store.at(store).record_files())
     first = min(_epoch(r.started) for r in recs.values())
     last = max(_epoch(r.finished) for r in recs.values())
     return first - t0, last - first, t1 - last
@@ -50,8 +50,7 @@ def _phases(store: Path, t0: float, t1: float) -> tuple[float, float, float]:
 
 def _where(store: Path, pid: int, case_ids: set[str]) -> str:
     """What the run was doing at this instant: in a case, in a packing, or elsewhere."""
-    held = {k for k, pids in lock_holders(store / "locks").items() if pid in pids} if (
-        store / "locks").exists() else set()
+    held = {k for k, pids in lock_holders(store).items() if pid in pids}
     if held & case_ids:
         return "case"
     return "packing" if held else "other"
@@ -96,7 +95,7 @@ def test_twenty_kills_lose_nothing(tmp_path):
     assert r.returncode == 0, r.stderr
     startup, cases, tail = _phases(ref_out.parent / "store", t0, time.time())
     per_case = cases / 12
-    case_ids = {p.stem for p in (ref_out.parent / "store" / "cases").glob("*.json")}
+    case_ids = {p.stem for p in Store.at(ref_out.parent / "store").record_files()}
 
     # Kill, check, restart. A restart that finishes before its moment completes the study: it
     # is checked as the final run of that store, and the next kills go to a new store (the
@@ -137,7 +136,7 @@ def test_twenty_kills_lose_nothing(tmp_path):
             continue
         kills += 1
         assert proc.returncode == -signal.SIGKILL, err
-        now = record_files(store) if (store / "cases").exists() else {}
+        now = record_files(store) if Store.at(store).exists() else {}
         # every record seen before is still there, the same file (not recomputed)
         assert all(now.get(k) == v for k, v in seen.items())
         st = Store(store, clean=False)

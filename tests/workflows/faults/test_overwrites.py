@@ -15,6 +15,7 @@ from study_helpers import TINY, repose_cli
 from workflows.archive.dataset import open_archive
 from workflows.cli.main import main
 from workflows.execution import execute
+from workflows.execution.store import Store
 from workflows.outputs import identify
 from workflows.study.loader import load_study
 
@@ -32,7 +33,7 @@ def archive(tmp_path_factory):
 
 
 def _records(store):
-    return sorted(p.name for p in (store / "cases").glob("*.json"))
+    return sorted(p.name for p in Store.at(store).record_files())
 
 
 @pytest.mark.parametrize("force", [[], ["--force"]])
@@ -99,7 +100,7 @@ def test_the_summary_figure_does_not_replace_a_users_file(tmp_path):
             "--force to replace it") in r.stderr
     assert precious.read_bytes() == before  # was replaced by the summary plot
     assert not (tmp_path / "precious.nc").exists()
-    assert not (tmp_path / "store" / "cases").exists() or not _records(tmp_path / "store")
+    assert not Store.at(tmp_path / "store").exists() or not _records(tmp_path / "store")
     # --force replaces it; the summary figure is then ours and a rerun replaces it quietly
     execute.run_study(load_study(TINY), tmp_path / "precious.nc", workers=0, stream=None)
     assert main(["run", str(TINY), "-o", str(tmp_path / "precious.nc"), "-q", "--force"]) == 0

@@ -35,7 +35,7 @@ def test_a_killed_scheduler_stops_the_run_and_records_nothing_as_failed(tmp_path
                 stdout=subprocess.PIPE, stderr=err, text=True)
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
-            if list((store / "cases").glob("*.json")):  # the first case is finished
+            if Store.at(store).record_files():  # the first case is finished
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the run ended before the kill: " + err_log.read_text()
@@ -57,7 +57,7 @@ def test_a_killed_scheduler_stops_the_run_and_records_nothing_as_failed(tmp_path
     assert "nothing was recorded for the cases that were queued or running" in lines[0]
     assert "run the same command again" in lines[0]
     records = Store(store, clean=False).records(
-        p.stem for p in (store / "cases").glob("*.json"))
+        p.stem for p in Store.at(store).record_files())
     assert 1 <= len(records) < 12, len(records)
     assert {r.status for r in records.values()} == {"ok"}  # was 10 'failed' (Cancelled…)
     ds = open_archive(out)  # the archive of what the store held; the rest 'missing'

@@ -161,8 +161,7 @@ def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_tw
     def watch_claims() -> dict[str, str]:
         """Case id -> job of the worker computing it now (stage claims left out)."""
         now = {}
-        for key, pids in (lock_holders(store / "locks") if (store / "locks").exists()
-                          else {}).items():
+        for key, pids in lock_holders(store).items():
             for pid in pids:
                 job = _job_of(pid)
                 if job and key in case_ids:
@@ -175,8 +174,8 @@ def test_a_job_cancelled_mid_case_is_replaced_and_nothing_is_lost_or_computed_tw
         target = None
         while proc.poll() is None and time.monotonic() < deadline:
             now = {k: j for k, j in watch_claims().items()
-                   if k not in {p.stem for p in (store / "cases").glob("*.json")}}
-            if now and list((store / "cases").glob("*.json")):
+                   if k not in {p.stem for p in Store.at(store).record_files()}}
+            if now and Store.at(store).record_files():
                 target = next(iter(now.items()))  # a case running in a job, one done
                 break
             time.sleep(0.05)
@@ -215,7 +214,7 @@ def test_ctrl_c_stops_the_run_and_releases_every_job(slurm, tmp_path):
     with _running(env, tmp_path, "--max-jobs", "2", *SLOW) as (proc, log):
         deadline = time.monotonic() + 240
         while proc.poll() is None and time.monotonic() < deadline:
-            if list((store / "cases").glob("*.json")) and slurm.jobs("running"):
+            if Store.at(store).record_files() and slurm.jobs("running"):
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the run ended before Ctrl-C: " + log.read_text()
@@ -272,7 +271,7 @@ def test_a_store_the_jobs_do_not_see_is_refused_before_any_case_runs(slurm, tmp_
     assert r.returncode == 1, r.stderr
     assert "does not see this run's files there" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
-    assert list((store / "cases").glob("*.json")) == []  # no case ran
+    assert Store.at(store).record_files() == []  # no case ran
     assert not (store / "probes").exists()  # the probe's files removed
     assert _live_jobs(slurm) == []
 
@@ -340,7 +339,7 @@ def test_jobs_that_cannot_start_a_worker_stop_the_run_before_any_case(
     assert r.returncode == 1, r.stderr
     assert said in r.stderr and "nothing was run" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
-    assert list((store / "cases").glob("*.json")) == []
+    assert Store.at(store).record_files() == []
     assert _live_jobs(slurm) == []
 
 

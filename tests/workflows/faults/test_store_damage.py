@@ -61,7 +61,7 @@ def test_damaged_records_are_recomputed_never_archived(tmp_path):
     execute.run_study(study, out, workers=0, stream=None)
     first = timing_free(xr.open_dataset(out))
     store = tmp_path / "store"
-    files = sorted((store / "cases").glob("*.json"))
+    files = sorted(Store.at(store).record_files())
     truncated, changed = files[0], files[1]
     truncated.write_bytes(truncated.read_bytes()[:100])
     text = json.loads(changed.read_text())
@@ -86,7 +86,7 @@ def test_damaged_records_are_recomputed_never_archived(tmp_path):
     assert (summary.n_reused, summary.n_run, summary.n_ok) == (2, 2, 2)
     assert f"{changed}; computed again" in log.getvalue()
     assert all(record_files(store)[k] == v for k, v in intact.items())  # untouched
-    aside = sorted(p.name.split(".")[0] for p in (store / "corrupt").glob("*.json"))
+    aside = sorted(p.name.split(".")[0] for p in Store.at(store).corrupt_dir.glob("*.json"))
     assert aside == sorted([truncated.stem, changed.stem])  # kept for a look
     xr.testing.assert_identical(timing_free(xr.open_dataset(out)), first)
 

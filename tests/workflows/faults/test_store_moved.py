@@ -18,6 +18,7 @@ from study_helpers import REPO, cli_env
 
 from workflows.archive.dataset import open_archive
 from workflows.execution import execute
+from workflows.execution.store import Store
 from workflows.study.loader import load_study
 
 pytestmark = pytest.mark.faults
@@ -43,10 +44,10 @@ def _run_until_first_record(out: Path, workers: str) -> subprocess.Popen:
         [sys.executable, "-m", "workflows.cli", "run", str(FAULTS), "-o", str(out),
          "--workers", workers, "-q"], cwd=REPO, env=cli_env(), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
-    cases = out.parent / "store" / "cases"
+    store = Store.at(out.parent / "store")
     deadline = time.monotonic() + 300
     while proc.poll() is None and time.monotonic() < deadline:
-        if cases.is_dir() and len(list(cases.glob("*.json"))) >= 1:
+        if store.record_files():
             return proc
         time.sleep(0.01)
     proc.kill()
@@ -66,7 +67,7 @@ def test_a_study_folder_moved_mid_run_stops_it(tmp_path, workers):
     assert "no archive written" in lines[0]
     assert "12 ok" not in stdout
     assert not folder.exists()  # no new store (nor archive) made at the old place
-    n = len(list((moved / "store" / "cases").glob("*.json")))
+    n = len(Store.at(moved / "store").record_files())
     assert 1 <= n < 12
     if workers != "0":
         return  # the resume below is the same whatever computed the first cases
@@ -82,4 +83,4 @@ def test_a_store_deleted_mid_run_stops_it_without_an_archive(tmp_path):
     assert code == 1, (stdout, err)
     assert "the store's folder is gone" in err and "no archive written" in err, err
     assert not out.exists()  # an archive of what is left would miss the deleted cases
-    assert not (tmp_path / "store" / "cases").exists()
+    assert not Store.at(tmp_path / "store").exists()

@@ -32,15 +32,15 @@ class Killer(threading.Thread):
     times per case: each kill lands after the worker took the claim, before it wrote the
     record (the case computes for a second at least in a new worker: it loads the kernels)."""
 
-    def __init__(self, lock_dir, times: dict[str, int]) -> None:
+    def __init__(self, store, times: dict[str, int]) -> None:
         super().__init__(daemon=True)
-        self.lock_dir, self.times = lock_dir, dict(times)
+        self.store, self.times = store, dict(times)
         self.killed: dict[str, list[int]] = {k: [] for k in times}
         self.stop = threading.Event()
 
     def run(self) -> None:
         while not self.stop.is_set():
-            for case, pids in lock_holders(self.lock_dir).items():
+            for case, pids in lock_holders(self.store).items():
                 if case not in self.times or len(self.killed[case]) >= self.times[case]:
                     continue
                 for pid in pids - set(self.killed[case]):
@@ -54,7 +54,7 @@ def test_a_killed_worker_is_retried_then_its_case_left_unrecorded(tmp_path):
     study = load_study(FAULTS, GRID)
     ids = [c.case_id for c in study.cases]
     retried, doomed = ids[0], ids[3]  # different packings: killing one case spares the other
-    killer = Killer(tmp_path / "store" / "locks", {retried: 1, doomed: 2})
+    killer = Killer(tmp_path / "store", {retried: 1, doomed: 2})
     killer.start()
     log = io.StringIO()
     try:
