@@ -60,6 +60,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from workflows.archive.dataset import MISSING
 from workflows.execution.packings import load_packing
 from workflows.execution.store import Store, default_store
 
@@ -139,7 +140,7 @@ def read_tasks(archive: str | Path, store: str | Path | None) -> dict[str, Any]:
     st = Store.at(store) if store is not None else None
     cases, stages, seen = [], [], set()
     for row in rows:
-        if str(row.get("status")) == "missing":
+        if str(row.get("status")) == MISSING:
             continue
         case = {"values": row, "start": math.nan, "end": math.nan, "pid": 0}
         if st is not None:

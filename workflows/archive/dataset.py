@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import outputs
-from ..execution.records import Record
+from ..execution.records import STATUSES, Record
 from ..study.names import RESULT_PREFIX, SAMPLE_TIME, STATUS_VARIABLES
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
@@ -51,8 +51,11 @@ DIM_NAMES = {
 }
 CF_ATTRS = ("units", "units_model", "long_name")  # copied from the engine's field metadata
 ALWAYS = STATUS_VARIABLES
+MISSING = "missing"  # the status of a grid point without a record (not run)
+ARCHIVE_STATUSES: tuple[str, ...] = (*STATUSES, MISSING)  # the archive's ``status`` values
 STATUS_ATTRS = {
-    "status": {"long_name": "case outcome: ok, failed, unstable or missing"},
+    "status": {"long_name": f"case outcome: {', '.join(ARCHIVE_STATUSES[:-1])} or "
+                            f"{ARCHIVE_STATUSES[-1]}"},
     "status_reason": {"long_name": "why a case is not ok (empty when ok)"},
     "case_id": {"long_name": "case identity (sha256 of its resolved parameters and code)"},
     "stage_id": {"long_name": "identity of the case's preparation stage (packing)"},
@@ -193,7 +196,7 @@ def build_dataset(
             var.encoding["_FillValue"] = INT_FILL
         data[out_name] = var
 
-    status = np.full(shape, "missing", dtype=object)
+    status = np.full(shape, MISSING, dtype=object)
     reason = np.full(shape, "not run", dtype=object)
     case_ids = np.full(shape, "", dtype=object)
     stage_ids = np.full(shape, "", dtype=object)
@@ -216,7 +219,7 @@ def build_dataset(
                 coords[d] = xr.Variable(d, np.arange(var.sizes[d]), {
                     "units": "1", "long_name": DIM_NAMES.get(d, f"index along {d}")})
     ds = xr.Dataset(data, coords=coords)
-    counts = {s: int(np.sum(status == s)) for s in ("ok", "failed", "unstable", "missing")}
+    counts = {s: int(np.sum(status == s)) for s in ARCHIVE_STATUSES}
     base = {k: v for k, v in study.base.items()
             if not any(k in a.paths for a in study.grid.axes)}
     ds.attrs.update({

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import open_archive
+from .dataset import MISSING, open_archive
 
 DEFAULT_VARIABLES = ("theta_s", "p_d", "psi6", "slope_deg", "vx_std")
 
@@ -177,7 +177,7 @@ def missing_note(ds: Any) -> str | None:
     if "status" not in ds.variables:
         return None
     status = np.asarray(ds["status"].values).astype(str).ravel()
-    n_missing = int(np.sum(status == "missing"))
+    n_missing = int(np.sum(status == MISSING))
     if not n_missing:
         return None
     return (f"partial archive: {n_missing} of {status.size} cases missing (not run); "

@@ -19,9 +19,9 @@ import numpy as np
 
 from ..execution.records import STATUSES, Record
 from ..execution.store import Store
+from .dataset import ARCHIVE_STATUSES
 from .query import QueryError, format_frame
 
-STATUS_ORDER = (*STATUSES, "missing")
 # `repose ls`: records of lost tasks that older versions stored as failed (computed again)
 LOST = "lost (to run again)"
 PROVENANCE = ("code_version", "code_commit", "host", "platform", "started", "finished",
@@ -63,7 +63,7 @@ def describe_archive(ds: Any, path: str | Path) -> str:
         np.array([], dtype=str))
     counts = Counter(status.tolist())
     lines.append(f"cases: {status.size}: " + ", ".join(f"{counts.get(s, 0)} {s}"
-                                                     for s in STATUS_ORDER))
+                                                     for s in ARCHIVE_STATUSES))
     if "status_reason" in ds and status.size:
         reasons = np.asarray(ds["status_reason"].values).ravel().astype(str)
         bad = [i for i, s in enumerate(status) if s in ("failed", "unstable")]
@@ -133,7 +133,7 @@ def describe_store(root: str | Path) -> str:
         lines.append(f"  {unreadable} case files could not be read")
     if rows:
         df = pd.DataFrame(rows)
-        table = []
+        table: list[dict[str, Any]] = []
         for (study, protocol, code), g in df.groupby(["study", "protocol", "code"], sort=True):
             n = g["status"].value_counts()
             table.append({"study": study, "protocol": protocol, "cases": len(g),

@@ -35,7 +35,7 @@ from typing import Any
 from filelock import FileLock
 
 from ..study import identity
-from ..study.case import CaseSpec
+from ..study.case import CaseSpec, ProtocolSettings
 from . import packings
 from .errors import StoreGone, WriteFailed
 from .records import Record, failure_kind
@@ -126,7 +126,7 @@ def _reusable(rec: Record, redo: str) -> bool:
     return redo == "none" or rec.status == "ok"
 
 
-def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Record,
+def run_case_claimed(store_root: str, spec: CaseSpec[ProtocolSettings], case_id: str, stage: Record,
                      point: Mapping[str, Any], params: Mapping[str, Any],
                      redo: str = "none", run_id: str = "") -> tuple[Record, bool]:
     """Run one case under its claim and write its record to the store.
@@ -164,7 +164,8 @@ def run_case_claimed(store_root: str, spec: CaseSpec, case_id: str, stage: Recor
         return rec, False
 
 
-def run_stage_claimed(store_root: str, spec: CaseSpec, stage_id: str) -> tuple[Record, bool]:
+def run_stage_claimed(store_root: str, spec: CaseSpec[ProtocolSettings],
+                      stage_id: str) -> tuple[Record, bool]:
     """Prepare one stage's packing under its claim and save it, or load the one another run
     saved meanwhile (a failed preparation is returned, not saved, as before).
 

@@ -19,17 +19,21 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
+# what a record is of: a case, or a stage (a prepared packing)
+Kind = Literal["case", "stage"]
+KINDS: tuple[Kind, ...] = get_args(Kind)
+# a task's outcome (the archive adds 'missing' for a case without a record: archive.dataset)
 Status = Literal["ok", "failed", "unstable"]
-STATUSES: tuple[str, ...] = get_args(Status)
+STATUSES: tuple[Status, ...] = get_args(Status)
 # whose outcome a record holds: none (ok), the case's own failure, a numerical blow-up, or (read
 # from an older store only) the loss of the machinery that ran it
 FailureKind = Literal["none", "case", "unstable", "infrastructure"]
-FAILURE_KINDS: tuple[str, ...] = get_args(FailureKind)
+FAILURE_KINDS: tuple[FailureKind, ...] = get_args(FailureKind)
 # reasons the executor of earlier versions recorded for a task it lost (never the case's own)
 LEGACY_LOST = ("task error: ", "worker died: ")
 
 
-def failure_kind(status: str, reason: str) -> FailureKind:
+def failure_kind(status: Status, reason: str) -> FailureKind:
     """The failure kind of a status and reason written without one (an older store)."""
     if status == "ok":
         return "none"
@@ -64,8 +68,8 @@ class Record:
     """
 
     id: str
-    kind: str
-    status: str
+    kind: Kind
+    status: Status
     reason: str = ""
     values: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, dict[str, Any]] = field(default_factory=dict)

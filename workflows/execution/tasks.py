@@ -30,7 +30,7 @@ import engine
 
 from ..analysis.structure import STRUCTURE_ATTRS, analyze_packing
 from ..protocols import STRUCTURE_RENAMED
-from ..study.case import CaseSpec
+from ..study.case import CaseSpec, ProtocolSettings
 from .records import Record
 
 
@@ -165,7 +165,7 @@ def _limit_threads() -> None:
         numba.set_num_threads(1)
 
 
-def run_stage(spec: CaseSpec, stage_id: str) -> Record:
+def run_stage(spec: CaseSpec[ProtocolSettings], stage_id: str) -> Record:
     """Prepare the packing of a case's stage; never raises.
 
     Returns:
@@ -198,7 +198,7 @@ def structure_variables(packing: Any) -> tuple[dict[str, Any], dict[str, dict]]:
     return values, meta
 
 
-def run_case(spec: CaseSpec, case_id: str, stage: Record) -> Record:
+def run_case(spec: CaseSpec[ProtocolSettings], case_id: str, stage: Record) -> Record:
     """Run one case on its prepared stage; never raises.
 
     Args:

@@ -120,7 +120,8 @@ def case_frames(located: Located, what: str) -> list[Frame]:
         if name != "tilt":
             raise QueryError(f"--what {what}: the case's protocol is '{name}'; allowed: "
                              "'tilt' (the pile on both sides of theta_s)")
-        result, states = engine.tilt_run(pk, spec.contact, spec.run, spec.settings)
+        result, states = engine.tilt_run(pk, spec.contact, spec.run,
+                                         spec.settings_as(engine.TiltSettings))
         st = states.before if what == "before" else states.after
         theta = result.theta_stable if what == "before" else result.theta_s
         return [state_frame(st, pk.box, r, {
@@ -130,11 +131,12 @@ def case_frames(located: Located, what: str) -> list[Frame]:
     if name != "collapse":
         raise QueryError(f"--what collapse: the case's protocol is '{name}'; allowed: "
                          "'collapse'")
-    res = engine.collapse(pk, spec.contact, spec.run, spec.settings)
+    settings = spec.settings_as(engine.CollapseSettings)
+    res = engine.collapse(pk, spec.contact, spec.run, settings)
     n_mobile = pk.state.n_mobile
     grain = pk.state.grain_of[:n_mobile].copy()
     dt = float(spec.run.dt)
-    every = max(1, round(spec.settings.window_every / dt)) * dt  # as the engine samples
+    every = max(1, round(settings.window_every / dt)) * dt  # as the engine samples
     frames = []
     for k, (pos, vel, ang) in enumerate(zip(res.windows, res.window_velocities,
                                             res.window_angles, strict=True)):

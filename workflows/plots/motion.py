@@ -123,7 +123,7 @@ def collapse_clip(located: Located, archive: str | None = None, frames: int | No
     dt = float(spec.run.dt)
     label = located.case.label()
     reference = s.pos[:nm].copy()  # the pile the moment the wall moves (t = 0)
-    settings = spec.settings
+    settings = spec.settings_as(engine.CollapseSettings)
     pos: NDArray[np.float64]
     times: NDArray[np.float64]
     if every is None:
@@ -173,9 +173,10 @@ def collapse_window(located: Located, start: float, length: float, every: float 
             raise QueryError(f"{name} {v!r}; allowed: a time >= {low:g} [time]")
     dt = float(spec.run.dt)
     step = _every_steps(every, dt) * dt
-    rerun = replace(spec.settings, windows=(float(start),), window_length=float(length),
-                    window_every=step, duration=float(start + length + step),
-                    stop_at_rest=False, stop_at_creep=False, quasi_static=False)
+    rerun = replace(spec.settings_as(engine.CollapseSettings), windows=(float(start),),
+                    window_length=float(length), window_every=step,
+                    duration=float(start + length + step), stop_at_rest=False,
+                    stop_at_creep=False, quasi_static=False)
     res = engine.collapse(located.packing, spec.contact, spec.run, rerun)
     pos = res.windows[0]
     s = located.packing.state
@@ -194,8 +195,9 @@ def _windows_rerun(located: Located) -> tuple[NDArray[np.float64], NDArray[np.fl
     """The case's trajectory windows from ``engine.collapse`` with its own settings."""
     spec = located.case.spec
     dt = float(spec.run.dt)
-    res = engine.collapse(located.packing, spec.contact, spec.run, spec.settings)
-    w_every = _every_steps(spec.settings.window_every, dt) * dt
+    settings = spec.settings_as(engine.CollapseSettings)
+    res = engine.collapse(located.packing, spec.contact, spec.run, settings)
+    w_every = _every_steps(settings.window_every, dt) * dt
     pos = np.concatenate([w for w in res.windows if w.shape[0]], axis=0)
     # a window from t = 0 starts one interval in (see _archived_windows)
     times = np.concatenate([
@@ -217,7 +219,7 @@ def _archived_windows(located: Located, archive: str) -> tuple[
     starts = np.asarray(case["window_times"].values, dtype=np.float64).reshape(-1)
     spec = located.case.spec
     dt = float(spec.run.dt)
-    w_every = _every_steps(spec.settings.window_every, dt) * dt
+    w_every = _every_steps(spec.settings_as(engine.CollapseSettings).window_every, dt) * dt
     win = win.reshape(starts.size, -1, win.shape[-2], 2)
     nm = located.packing.state.n_mobile
     pos, times = [], []
@@ -263,13 +265,14 @@ def failing_step(located: Located) -> FailingStep:
     if spec.protocol.name != "tilt":
         raise QueryError(f"the case's protocol is '{spec.protocol.name}'; allowed: 'tilt' "
                          "(an avalanche is the failing step of a tilt)")
-    result, states = engine.tilt_run(located.packing, spec.contact, spec.run, spec.settings)
+    settings = spec.settings_as(engine.TiltSettings)
+    result, states = engine.tilt_run(located.packing, spec.contact, spec.run, settings)
     if not result.found:
         raise QueryError(f"{located.case.label()}: no avalanche below max_angle = "
-                         f"{spec.settings.max_angle:g}° (found = 0); allowed: a case that "
+                         f"{settings.max_angle:g}° (found = 0); allowed: a case that "
                          "failed (found = 1)")
     return FailingStep(result, states.before, states.after,
-                       float(spec.settings.detector.displacement))
+                       float(settings.detector.displacement))
 
 
 def _at_theta_fail(located: Located, fail: FailingStep) -> engine.Simulation:
@@ -298,7 +301,7 @@ def avalanche_time(located: Located, fail: FailingStep, until_moved: float,
     spec = located.case.spec
     dt = float(spec.run.dt)
     r = float(spec.contact.radius)
-    rest_vmax = float(spec.settings.rest.rest_vmax)
+    rest_vmax = float(spec.settings_as(engine.TiltSettings).rest.rest_vmax)
     sim = _at_theta_fail(located, fail)
     s = sim.state
     nm = s.n_mobile

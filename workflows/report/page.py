@@ -29,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from ..archive.dataset import ARCHIVE_STATUSES
 from ..archive.query import missing_note, reduce
-from ..archive.summary import PROVENANCE, STATUS_ORDER
+from ..archive.summary import PROVENANCE
 from ..outputs import REPORT_MARK
 
 MARKER = REPORT_MARK  # what marks the page as ours (``outputs``)
@@ -199,7 +200,7 @@ def _cases(ds: Any) -> str:
     import pandas as pd
 
     status = np.asarray(ds["status"].values).astype(str)
-    counts = {s: int(np.sum(status == s)) for s in STATUS_ORDER}
+    counts = {s: int(np.sum(status == s)) for s in ARCHIVE_STATUSES}
     parts = [_table_html(pd.DataFrame([{"cases": status.size, **counts}]))]
     note = missing_note(ds)
     if note:

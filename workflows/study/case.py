@@ -21,7 +21,7 @@ import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeAlias, TypeVar
 
 import engine
 from engine.params import check_range
@@ -33,6 +33,12 @@ from .schema import Schema
 AREA_PER_ELEMENT = 2.0 * math.sqrt(3.0)
 # the shape family a study file describes (scene.aspect, scene.spacing)
 SHAPE_KIND = "linear_nmer"
+
+# the settings a protocol of the registry takes (None: a protocol without any, 'prepare')
+ProtocolSettings: TypeAlias = engine.TiltSettings | engine.CollapseSettings | None
+# covariant: a CaseSpec[TiltSettings] is a CaseSpec[ProtocolSettings] (the spec is frozen)
+S = TypeVar("S", bound=ProtocolSettings, covariant=True)
+T = TypeVar("T", engine.TiltSettings, engine.CollapseSettings)
 
 
 class KeyRefused(ValueError):
@@ -50,8 +56,11 @@ class KeyRefused(ValueError):
 
 
 @dataclass(frozen=True)
-class CaseSpec:
+class CaseSpec(Generic[S]):
     """Everything one case runs with: engine objects, resolved (defaults filled in).
+
+    Generic in its protocol's settings: ``CaseSpec[engine.TiltSettings]`` is a tilt case's
+    (``ProtocolSettings``, the union, when the protocol is not known statically).
 
     Attributes:
         protocol: what the case does after the preparation (``workflows.protocols``).
@@ -74,8 +83,19 @@ class CaseSpec:
     run: engine.RunParams
     prepare: engine.PrepareSettings
     seed: int
-    settings: Any
+    settings: S
     structure: bool
+
+    def settings_as(self, cls: type[T]) -> T:
+        """The settings as the class of the protocol the caller checked it has.
+
+        Raises:
+            TypeError: they are another protocol's (a programming error: check first).
+        """
+        if not isinstance(self.settings, cls):
+            raise TypeError(f"CaseSpec.settings_as: a {self.protocol.name!r} case has "
+                            f"{type(self.settings).__name__}, not {cls.__name__}")
+        return self.settings
 
     @property
     def shape(self) -> engine.Shape:
@@ -179,7 +199,8 @@ def _settings(cls: type, target: str, groups: dict[str, dict[str, Any]],
     return _construct(cls, kwargs, paths.get(target, {}))
 
 
-def build_spec(values: Mapping[str, Any], schema: Schema, check: bool = True) -> CaseSpec:
+def build_spec(values: Mapping[str, Any], schema: Schema,
+               check: bool = True) -> CaseSpec[ProtocolSettings]:
     """The CaseSpec of one case's values.
 
     Args:
@@ -209,18 +230,18 @@ def build_spec(values: Mapping[str, Any], schema: Schema, check: bool = True) ->
     if seed < 0:
         raise KeyRefused("scene.seed", "an integer >= 0")
     proto = schema.protocol
-    settings = None
+    settings: ProtocolSettings = None
     if proto.settings is not None:
         settings = _settings(proto.settings, "protocol", groups, paths)
     structure = bool(groups.get("outputs", {}).get("structure", False))
-    spec = CaseSpec(proto, box, int(n), spacing, contact, run, prep, int(seed), settings,
-                    structure)
+    spec = CaseSpec[ProtocolSettings](proto, box, int(n), spacing, contact, run, prep,
+                                      int(seed), settings, structure)
     if check:
         check_spec(spec, paths)
     return spec
 
 
-def _owners(o: CaseSpec) -> dict[str, str]:
+def _owners(o: CaseSpec[ProtocolSettings]) -> dict[str, str]:
     """Engine class name → the target of its fields in the schema ('box', 'protocol.detector')."""
     out = {"Box": "box", "ContactParams": "contact", "RunParams": "run",
            "PrepareSettings": "prepare", "Shape": "shape"}
@@ -233,7 +254,7 @@ def _owners(o: CaseSpec) -> dict[str, str]:
     return out
 
 
-def _engine_check(o: CaseSpec, paths: Mapping[str, Mapping[str, str]], check: Any,
+def _engine_check(o: CaseSpec[ProtocolSettings], paths: Mapping[str, Mapping[str, str]], check: Any,
                   *args: Any) -> None:
     """Run an engine check; its ParameterError becomes a KeyRefused naming the study key of
     the field it names (an unknown field: the error as it is)."""
@@ -246,7 +267,7 @@ def _engine_check(o: CaseSpec, paths: Mapping[str, Mapping[str, str]], check: An
         raise KeyRefused(path, e.allowed_text) from e
 
 
-def check_spec(o: CaseSpec, paths: Mapping[str, Mapping[str, str]]) -> None:
+def check_spec(o: CaseSpec[ProtocolSettings], paths: Mapping[str, Mapping[str, str]]) -> None:
     """Checks that involve several keys, before any work (SPEC §1 time step, §2 scenes, and
     the engine's checks of what cannot work: ``engine.check_preparation``, ``check_tilt``).
 

@@ -35,7 +35,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Protocol
 
-from .case import CaseSpec, build_spec
+from .case import CaseSpec, ProtocolSettings, build_spec
 from .schema import build_schema
 
 DEFAULT_RATE = 1.5e7  # element-steps/s per worker without records (SPEC §7 prototype range)
@@ -294,7 +294,7 @@ def from_store(store: StoreView, case_ids: Iterable[str], stage_ids: Iterable[st
                       calibrate(sample(r) for r in store.records(newest).values()))
 
 
-def estimate(specs: Sequence[tuple[str, str, CaseSpec]], calibration: Calibration,
+def estimate(specs: Sequence[tuple[str, str, CaseSpec[ProtocolSettings]]], calibration: Calibration,
              workers: int, default_rate: float, done: Iterable[str] = (),
              stages_done: Iterable[str] = ()) -> Estimate:
     """The expected time of the cases not in ``done`` (see the module docstring).

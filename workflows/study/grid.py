@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from . import identity
-from .case import CaseSpec, KeyRefused, build_spec
+from .case import CaseSpec, KeyRefused, ProtocolSettings, build_spec
 from .errors import StudyError
 from .names import group_name_problem, names_in_use
 from .schema import INT64, INT64_TEXT, MISSING, Schema
@@ -127,7 +127,7 @@ class Case:
     index: tuple[int, ...]
     point: Mapping[str, Any]
     params: Mapping[str, Any]
-    spec: CaseSpec
+    spec: CaseSpec[ProtocolSettings]
     case_id: str
     stage_id: str
 
