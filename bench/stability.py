@@ -71,6 +71,8 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 if TYPE_CHECKING:  # the engine is imported where it is used (start-up time of `repose`)
+    import xarray as xr
+
     from engine.params import Integrator
 
 
@@ -473,7 +475,7 @@ def build_dataset(rows: list[dict[str, Any]], limits: list[dict[str, Any]],
     return ds
 
 
-def count_nonfinite(ds: Any) -> int:
+def count_nonfinite(ds: xr.Dataset) -> int:
     """Non-finite values in every numeric variable and coordinate of a Dataset."""
     n = 0
     for name in list(ds.data_vars) + list(ds.coords):
@@ -483,7 +485,7 @@ def count_nonfinite(ds: Any) -> int:
     return n
 
 
-def archive_roundtrip(ds: Any, path: Path | None = None) -> tuple[int, list[str], str]:
+def archive_roundtrip(ds: xr.Dataset, path: Path | None = None) -> tuple[int, list[str], str]:
     """Write ds with netCDF4, open it again, count non-finite values.
 
     Returns:

@@ -32,6 +32,10 @@ from engine.errors import ParameterError
 from .study.errors import StudyError, StudyErrors
 
 if TYPE_CHECKING:  # annotations only: the stages import numba, xarray, dask when called
+    from typing import TypeAlias
+
+    import xarray as xr
+
     from engine import Packing
 
     from .analysis.robustness import RobustnessReport
@@ -39,6 +43,9 @@ if TYPE_CHECKING:  # annotations only: the stages import numba, xarray, dask whe
     from .execution.clusters import BatchCluster
     from .study.estimate import Calibration, Estimate
     from .study.loader import Study
+
+    # an archive: the path of its netCDF file, or the Dataset itself
+    ArchiveSource: TypeAlias = str | Path | xr.Dataset
 
 
 __all__ = [
@@ -325,7 +332,7 @@ def run(study: str | Path | Study, archive: str | Path | None = None, *,
 
 
 # ------------------------------------------------------------------------------- archives
-def open_archive(path: str | Path) -> Any:
+def open_archive(path: str | Path) -> xr.Dataset:
     """An archive as an ``xarray.Dataset`` (loaded into memory, the file closed).
 
     Raises:
@@ -337,12 +344,12 @@ def open_archive(path: str | Path) -> Any:
     return _open(path)
 
 
-def _dataset(archive: Any) -> Any:
+def _dataset(archive: ArchiveSource) -> xr.Dataset:
     return open_archive(archive) if isinstance(archive, str | Path) else archive
 
 
-def query(archive: Any, where: Mapping[str, Any] | None = None, mean_over: Sequence[str] = (),
-          variables: Sequence[str] = ()) -> Any:
+def query(archive: ArchiveSource, where: Mapping[str, Any] | None = None,
+          mean_over: Sequence[str] = (), variables: Sequence[str] = ()) -> Any:
     """``repose query``: select cases, average axes; a ``pandas.DataFrame``, one row per
     grid point left.
 
@@ -369,7 +376,7 @@ def compare(first: Any, second: Any) -> list[str]:
     return _compare(_dataset(first), _dataset(second))
 
 
-def robustness(archive: Any, var: str = "theta_s", where: Mapping[str, Any] | None = None,
+def robustness(archive: ArchiveSource, var: str = "theta_s", where: Mapping[str, Any] | None = None,
                alpha: float = 0.05) -> RobustnessReport:
     """``repose robustness``: the effect of each grid axis on ``var`` against the seed
     scatter, with a verdict per axis (``report.effects[i].verdict``; ``str(report)`` is the
@@ -386,7 +393,7 @@ def robustness(archive: Any, var: str = "theta_s", where: Mapping[str, Any] | No
 
 
 # ------------------------------------------------------------------------------- figures
-def plot_phase(archive: Any, x: str, y: str, var: str = "theta_s", *,
+def plot_phase(archive: ArchiveSource, x: str, y: str, var: str = "theta_s", *,
                where: Mapping[str, Any] | None = None, ax: Any = None) -> Any:
     """``repose plot phase``: the seed mean of ``var`` over two axes as a heat map, each cell
     with mean ± std; the other axes selected by ``where``. Returns the Axes (drawn into
@@ -397,7 +404,7 @@ def plot_phase(archive: Any, x: str, y: str, var: str = "theta_s", *,
     return phase_diagram(select(_dataset(archive), where or {}), x, y, var, ax=ax)
 
 
-def plot_line(archive: Any, x: str, var: str = "theta_s", *, hue: str | None = None,
+def plot_line(archive: ArchiveSource, x: str, var: str = "theta_s", *, hue: str | None = None,
               where: Mapping[str, Any] | None = None,
               reference: Mapping[Any, float] | None = None, ax: Any = None) -> Any:
     """``repose plot line``: ``var`` against one axis, seed mean ± std, one line per ``hue``
@@ -426,7 +433,7 @@ class CasePacking:
     label: str
 
 
-def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
+def case_packing(archive: ArchiveSource, where: Mapping[str, Any] | None = None,
                  store: str | Path | None = None) -> CasePacking:
     """The packing of the one preparation ``where`` selects, from the store.
 
@@ -466,7 +473,7 @@ def case_packing(archive: Any, where: Mapping[str, Any] | None = None,
     return CasePacking(packing, analyze_packing(packing), packing.radius, case_text(ds))
 
 
-def plot_packing(archive: Any, where: Mapping[str, Any] | None = None, *,
+def plot_packing(archive: ArchiveSource, where: Mapping[str, Any] | None = None, *,
                  store: str | Path | None = None, delaunay: bool = False,
                  ax: Any = None) -> Any:
     """One case's packing (``case_packing``) as the paper's Fig. 2 draws it: the elements

@@ -17,11 +17,14 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..archive.query import variable
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 @dataclass(frozen=True)
@@ -37,7 +40,7 @@ class ChainCell:
     converged: bool
 
 
-def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
+def convergence(ds: xr.Dataset, var: str, axis: str, chain: list[int], tol: float,
                 seed_dim: str = "seed") -> list[ChainCell]:
     """Paired change of ``var`` between consecutive levels (indices ``chain``) of ``axis``.
 
@@ -52,7 +55,7 @@ def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
     n = da.sizes[axis]
     if len(chain) < 2 or any(not 0 <= i < n for i in chain):
         raise ValueError(f"convergence: chain = {chain}; allowed: >= 2 level indices in [0, {n})")
-    others = [d for d in da.dims if d not in (axis, seed_dim)]
+    others = [str(d) for d in da.dims if d not in (axis, seed_dim)]
     out: list[ChainCell] = []
     for idx in itertools.product(*[range(da.sizes[d]) for d in others]):
         sel = dict(zip(others, idx, strict=True))
@@ -75,7 +78,7 @@ def convergence(ds: Any, var: str, axis: str, chain: list[int], tol: float,
     return out
 
 
-def level_label(ds: Any, axis: str, i: int) -> str:
+def level_label(ds: xr.Dataset, axis: str, i: int) -> str:
     """A short label of level i of ``axis`` from its coordinates (zip members included)."""
     parts = []
     for name, c in ds.coords.items():
@@ -85,7 +88,8 @@ def level_label(ds: Any, axis: str, i: int) -> str:
     return ",".join(parts) or f"{axis}={ds[axis].values[i].item()}"
 
 
-def format_convergence(cells: list[ChainCell], ds: Any, var: str, axis: str, tol: float) -> str:
+def format_convergence(cells: list[ChainCell], ds: xr.Dataset, var: str, axis: str,
+                       tol: float) -> str:
     """Plain-text table: per cell, mean ± std per level and the paired changes between levels."""
     chain = cells[0].levels if cells else []
     lines = [f"{var} along {axis}: levels (coarse to fine)"]

@@ -21,11 +21,14 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..archive.query import QueryError, variable
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ def _sample(da: Any) -> np.ndarray:
     return v[~np.isnan(v)]
 
 
-def _with_held(ds: Any, da: Any, var: str) -> Any:
+def _with_held(ds: xr.Dataset, da: Any, var: str) -> Any:
     """``da`` with +inf where an ok tilt found no avalanche below max_angle (module docstring);
     unchanged for other variables or archives without ``found``."""
     if var != "theta_s" or "found" not in ds or "status" not in ds:
@@ -62,7 +65,7 @@ def _with_held(ds: Any, da: Any, var: str) -> Any:
     return da.where(~held.broadcast_like(da).transpose(*da.dims), np.inf)
 
 
-def ordering(ds: Any, var: str = "theta_s", axis: str = "aspect", seed_dim: str = "seed",
+def ordering(ds: xr.Dataset, var: str = "theta_s", axis: str = "aspect", seed_dim: str = "seed",
              alpha: float = 0.01) -> tuple[list[Comparison], dict[str, Any]]:
     """Pairwise one-sided comparisons of ``var`` between the levels of ``axis``.
 

@@ -12,11 +12,14 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..archive.query import variable
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 # Olson et al., Table I, simulation column (SPEC §4): Theta_s [degree] and P_d [1] per aspect
 PAPER_TABLE1: dict[str, dict[int, float]] = {
@@ -39,14 +42,14 @@ class ReferenceRow:
     within: bool
 
 
-def against_reference(ds: Any, var: str, axis: str, reference: dict[Any, float],
+def against_reference(ds: xr.Dataset, var: str, axis: str, reference: dict[Any, float],
                       key: str | None = None, seed_dim: str = "seed") -> list[ReferenceRow]:
     """Mean ± std over seeds of ``var`` per level of ``axis`` beside ``reference[level]``.
 
     ``key`` names the coordinate along ``axis`` whose values index ``reference`` (default: the
     axis itself; e.g. key 'aspect' on a zipped 'shape' axis)."""
     da = variable(ds, var, (axis, seed_dim), "reference")
-    others = [d for d in da.dims if d not in (axis, seed_dim)]
+    others = [str(d) for d in da.dims if d not in (axis, seed_dim)]
     rows: list[ReferenceRow] = []
     for idx in itertools.product(*[range(da.sizes[d]) for d in others]):
         sel = dict(zip(others, idx, strict=True))

@@ -31,9 +31,12 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 RULE = ("sensitive if the axis' main effect is significant against the seed-to-seed scatter "
         "(F-test, p < {alpha:g}) and the range of its seed means exceeds the seed-to-seed "
@@ -102,12 +105,12 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def _axes(ds: Any, var: str, seed_dim: str) -> list[str]:
+def _axes(ds: xr.Dataset, var: str, seed_dim: str) -> list[str]:
     return [str(d) for d in ds[var].dims if d != seed_dim]
 
 
 def analyze(
-    ds: Any, var: str = "theta_s", seed_dim: str = "seed", alpha: float = 0.05,
+    ds: xr.Dataset, var: str = "theta_s", seed_dim: str = "seed", alpha: float = 0.05,
     salib: bool = True,
 ) -> RobustnessReport:
     """Robustness of ``var`` to every grid axis (see the module docstring).
@@ -174,8 +177,8 @@ def analyze(
     return report
 
 
-def _effects(ds: Any, axes: Sequence[str], y: np.ndarray, cell_mean: np.ndarray, grand: float,
-             ms_within: float, df_within: int, sigma_seed: float, ss_total: float,
+def _effects(ds: xr.Dataset, axes: Sequence[str], y: np.ndarray, cell_mean: np.ndarray,
+             grand: float, ms_within: float, df_within: int, sigma_seed: float, ss_total: float,
              replicated: bool, alpha: float, var: str, report: RobustnessReport,
              stats: Any) -> float:
     """Append one AxisEffect per axis to the report; return the sum of main-effect SS."""
@@ -244,12 +247,12 @@ def warnings_off(category: type[Warning] = RuntimeWarning) -> Any:
         yield
 
 
-def _grid_dims(ds: Any) -> list[str]:
+def _grid_dims(ds: xr.Dataset) -> list[str]:
     dims = str(ds.attrs.get("dimensions_varied", "")).split()
     return dims or [str(d) for d in ds.dims]
 
 
-def _salib(ds: Any, da: Any, axes: Sequence[str], seed_dim: str,
+def _salib(ds: xr.Dataset, da: Any, axes: Sequence[str], seed_dim: str,
            report: RobustnessReport) -> str:
     """SALib delta/S1 on the raw cases; returns '' or why it was not computed."""
     levels = [np.asarray(ds[a].values) if a in ds.coords else np.arange(da.sizes[a])

@@ -26,6 +26,8 @@ from ..execution.records import STATUSES, Record
 from ..study.names import RESULT_PREFIX, SAMPLE_TIME, STATUS_VARIABLES
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
+    import xarray as xr
+
     from ..study.loader import Study
     from ..study.schema import Param
 
@@ -114,7 +116,7 @@ def _fill(arr: np.ndarray, idx: tuple[int, ...], value: list[Any]) -> None:
 
 def build_dataset(
     study: Study, records: Mapping[str, Record], attrs: Mapping[str, str] | None = None
-) -> Any:
+) -> xr.Dataset:
     """The archive Dataset of a study from its stored records (see the module docstring).
 
     Args:
@@ -241,7 +243,7 @@ def build_dataset(
     return ds
 
 
-def base_parameter(ds: Any, key: str, default: Any = None) -> Any:
+def base_parameter(ds: xr.Dataset, key: str, default: Any = None) -> Any:
     """A study value that is not a grid axis (e.g. 'model.radius'), from the archive's
     ``base_parameters`` attribute (``build_dataset``); ``default`` when absent or unreadable."""
     try:
@@ -251,7 +253,7 @@ def base_parameter(ds: Any, key: str, default: Any = None) -> Any:
     return base.get(key, default) if isinstance(base, dict) else default
 
 
-def result_variables(ds: Any) -> list[str]:
+def result_variables(ds: xr.Dataset) -> list[str]:
     """Names of the variables (data and coordinates) that are results: all but the wall-clock
     timings (``WALL_CLOCK``). Two runs of one study agree on these exactly."""
     names = [*ds.coords, *ds.data_vars]
@@ -261,7 +263,7 @@ def result_variables(ds: Any) -> list[str]:
             != WALL_CLOCK["coverage_content_type"] and ds[v].attrs.get("units") != "s"]
 
 
-def write_archive(ds: Any, path: str | Path | outputs.Target) -> Path:
+def write_archive(ds: xr.Dataset, path: str | Path | outputs.Target) -> Path:
     """Write the Dataset to ``path`` (netCDF4) through the guarded writer (``outputs``: a
     temporary file, fsync, an atomic rename; a failed write is ``WriteFailed`` naming it).
 
@@ -283,7 +285,7 @@ class NotAnArchive(ValueError):
 MARKER_VAR, MARKER_ATTR = "status", "dimensions_varied"  # every archive has both (build_dataset)
 
 
-def open_archive(path: str | Path) -> Any:
+def open_archive(path: str | Path) -> xr.Dataset:
     """Open an archive (loaded into memory, file closed).
 
     Raises:

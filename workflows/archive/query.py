@@ -20,11 +20,14 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .dataset import MISSING, open_archive
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 DEFAULT_VARIABLES = ("theta_s", "p_d", "psi6", "slope_deg", "vx_std")
 
@@ -66,7 +69,7 @@ def _match(values: np.ndarray, wanted: Any) -> np.ndarray:
     return values == wanted
 
 
-def select(ds: Any, where: Mapping[str, Any]) -> Any:
+def select(ds: xr.Dataset, where: Mapping[str, Any]) -> xr.Dataset:
     """Keep the grid points whose coordinates match ``where`` (see the module docstring).
 
     Args:
@@ -101,10 +104,10 @@ def select(ds: Any, where: Mapping[str, Any]) -> Any:
     return ds
 
 
-def variable(ds: Any, var: str, dims: Sequence[str], who: str) -> Any:
+def variable(ds: xr.Dataset, var: str, dims: Sequence[str], who: str) -> xr.DataArray:
     """``ds[var]``, checked to exist and to have ``dims`` (ValueError naming what is allowed)."""
     if var not in ds:
-        raise ValueError(f"{who}: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
+        raise ValueError(f"{who}: no variable {var!r}; allowed: {sorted(map(str, ds.data_vars))}")
     da = ds[var]
     for d in dims:
         if d not in da.dims:
@@ -112,11 +115,11 @@ def variable(ds: Any, var: str, dims: Sequence[str], who: str) -> Any:
     return da
 
 
-def _grid_coords(ds: Any) -> list[str]:
-    return [c for c in ds.coords if ds[c].ndim == 1 and c != "time"]
+def _grid_coords(ds: xr.Dataset) -> list[str]:
+    return [str(c) for c in ds.coords if ds[c].ndim == 1 and c != "time"]
 
 
-def default_variables(ds: Any) -> list[str]:
+def default_variables(ds: xr.Dataset) -> list[str]:
     """theta_s, p_d, … where present, else every scalar numeric result."""
     dims = set(str(d) for d in (ds.attrs.get("dimensions_varied", "") or "").split())
     found = [v for v in DEFAULT_VARIABLES if v in ds.data_vars]
@@ -132,7 +135,8 @@ def _tally(values: np.ndarray) -> str:
     return " ".join(f"{v}:{c}" for v, c in zip(vals, counts, strict=True))
 
 
-def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
+def reduce(ds: xr.Dataset, mean_over: Sequence[str],
+           variables: Sequence[str]) -> xr.Dataset:
     """``<var>_mean``, ``<var>_std`` and ``<var>_count`` over the ``mean_over`` axes; for a
     text variable ``<var>_count`` (non-empty values) and ``<var>_values`` (each value and how
     often: 'block:7 surface:3').
@@ -172,7 +176,7 @@ def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
     return res.drop_vars([c for c in res.coords if any(d in mean_over for d in res[c].dims)])
 
 
-def missing_note(ds: Any) -> str | None:
+def missing_note(ds: xr.Dataset) -> str | None:
     """'N of M cases missing …' for a partial archive (status 'missing'), else None."""
     if "status" not in ds.variables:
         return None
@@ -208,7 +212,7 @@ def query_archive(
         import pandas as pd
 
         row = {str(c): red[c].item() for c in red.coords if red[c].ndim == 0}
-        row.update({v: red[v].item() for v in keep})
+        row.update({str(v): red[v].item() for v in keep})
         return pd.DataFrame([row])
     df = red[keep].to_dataframe().reset_index()
     for c in red.coords:  # scalar coordinates left by a single-value selection

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from ..execution.records import STATUSES, Record
 from ..execution.store import Store
 from .dataset import ARCHIVE_STATUSES
 from .query import QueryError, format_frame
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 # `repose ls`: records of lost tasks that older versions stored as failed (computed again)
 LOST = "lost (to run again)"
@@ -43,7 +46,7 @@ def _values(v: Any, limit: int = 12) -> str:
     return ", ".join(items)
 
 
-def describe_archive(ds: Any, path: str | Path) -> str:
+def describe_archive(ds: xr.Dataset, path: str | Path) -> str:
     """The text of ``repose info`` (see the module docstring)."""
     a = ds.attrs
     lines = [f"{path}: study '{a.get('study_name', '?')}', protocol "
@@ -78,7 +81,7 @@ def describe_archive(ds: Any, path: str | Path) -> str:
                                                     "stage_id")]
     lines.append(f"variables: {len(results)}")
     for v in results:
-        extra = [d for d in ds[v].dims if d not in dims]
+        extra = [str(d) for d in ds[v].dims if d not in dims]
         unit = ds[v].attrs.get("units_model") or ds[v].attrs.get("units")
         lines.append(f"  {v}{'(' + ', '.join(extra) + ')' if extra else ''}"
                      f"{' [' + unit + ']' if unit else ''}: {ds[v].attrs.get('long_name', '')}")

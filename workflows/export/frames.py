@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from ..execution.store import Store, default_store
 from ..study.grid import Case
 from ..study.loader import loads_study
 from .xyz import Frame
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 WHAT = ("prepared", "before", "after", "collapse")
 
@@ -54,7 +57,7 @@ class Located:
         return self.case.case_id == self.archived_id
 
 
-def _grid_index(full: Any, sel: Any, dims: tuple[str, ...]) -> tuple[int, ...]:
+def _grid_index(full: xr.Dataset, sel: Any, dims: tuple[str, ...]) -> tuple[int, ...]:
     idx = []
     for d in dims:
         if sel.sizes.get(d, 1) != 1:

@@ -11,7 +11,7 @@ same axis, one per value of their remaining axis.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,8 +20,11 @@ from engine.params import ContactParams
 from ..archive.dataset import base_parameter
 from .figures import PlotError, _label, _pyplot, _seed_stats, _symbol, display_factor
 
+if TYPE_CHECKING:
+    import xarray as xr
 
-def aspect_ratio(ds: Any) -> Any:
+
+def aspect_ratio(ds: xr.Dataset) -> Any:
     """(aspect[, spacing]) aspect ratio of each grain of the archive's grid [1]."""
     if "aspect" not in ds.dims:
         raise PlotError("--x aspect_ratio needs an 'aspect' axis (elements per grain); "
@@ -34,7 +37,7 @@ def aspect_ratio(ds: Any) -> Any:
     return 1.0 + (ds["aspect"] - 1) * spacing / (2.0 * radius)
 
 
-def _lines(ds: Any, var: str, seed_dim: str, label: str) -> list[tuple[str, Any, Any, Any]]:
+def _lines(ds: xr.Dataset, var: str, seed_dim: str, label: str) -> list[tuple[str, Any, Any, Any]]:
     """(label, aspect ratio, mean, std) per line: one per n, or per value of one other axis."""
     ratio = aspect_ratio(ds)
     other = [str(d) for d in ds[var].dims if d not in ("aspect", "spacing", seed_dim)]
@@ -64,7 +67,7 @@ def _lines(ds: Any, var: str, seed_dim: str, label: str) -> list[tuple[str, Any,
 
 
 def against_aspect_ratio(
-    ds: Any, var: str = "theta_s", seed_dim: str = "seed", ax: Any = None,
+    ds: xr.Dataset, var: str = "theta_s", seed_dim: str = "seed", ax: Any = None,
     others: list[tuple[str, Any]] | None = None, reference: dict[Any, float] | None = None,
     reference_label: str = "paper",
 ) -> Any:

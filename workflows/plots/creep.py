@@ -10,14 +10,17 @@ ends in a dot, one that ran to its duration in a cross. Returns the Figure.
 from __future__ import annotations
 
 import itertools
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .figures import PlotError
 
+if TYPE_CHECKING:
+    import xarray as xr
 
-def creep_figure(ds: Any, hue: str = "floor", column: str = "aspect",
+
+def creep_figure(ds: xr.Dataset, hue: str = "floor", column: str = "aspect",
                  seed_dim: str = "seed") -> Any:
     """The figure (module docstring)."""
     import matplotlib.pyplot as plt

@@ -12,11 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import outputs
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 FORMATS = (".png", ".pdf")
 
@@ -41,7 +44,8 @@ def _interactive() -> bool:
     return hasattr(sys, "ps1")
 
 
-def _seed_stats(ds: Any, var: str, keep: Sequence[str], seed_dim: str) -> tuple[Any, Any, Any]:
+def _seed_stats(ds: xr.Dataset, var: str, keep: Sequence[str],
+                seed_dim: str) -> tuple[Any, Any, Any]:
     if var not in ds.data_vars:
         raise PlotError(f"variable {var!r} is not in the archive; allowed: "
                         + ", ".join(map(str, ds.data_vars)))
@@ -101,7 +105,7 @@ def display_factor(name: str) -> float:
     return DISPLAY.get(name, ("", 1.0, None))[1]
 
 
-def _label(ds: Any, name: str) -> str:
+def _label(ds: xr.Dataset, name: str) -> str:
     """Axis label: symbol and unit, e.g. "Θs [°]", "P_d [%]"; a variable without an entry in
     ``DISPLAY`` shows its long name (or its name) and ``units_model`` (or ``units``)."""
     a = ds[name].attrs if (name in ds.coords or name in ds.data_vars) else {}
@@ -115,7 +119,7 @@ def _label(ds: Any, name: str) -> str:
     return f"{base} [{units}]" if units and units != "1" else base
 
 
-def case_text(ds: Any) -> str:
+def case_text(ds: xr.Dataset) -> str:
     """The case a selection is, from its one-value grid axes (a length-1 dimension or a scalar
     coordinate left by a selection): "aspect ratio = 2, seed = 0"."""
     names = [str(c) for c in ds.coords
@@ -149,7 +153,7 @@ def _ticks(values: np.ndarray) -> list[str]:
 
 
 def phase_diagram(
-    ds: Any, x: str, y: str, var: str = "theta_s", seed_dim: str = "seed", ax: Any = None,
+    ds: xr.Dataset, x: str, y: str, var: str = "theta_s", seed_dim: str = "seed", ax: Any = None,
     annotate: bool = True, cmap: str = "viridis",
 ) -> Any:
     """Heat map of the seed mean of ``var`` over two axes; each cell shows mean ± std.
@@ -190,7 +194,7 @@ def phase_diagram(
 
 
 def against_axis(
-    ds: Any, x: str, var: str = "theta_s", hue: str | None = None, seed_dim: str = "seed",
+    ds: xr.Dataset, x: str, var: str = "theta_s", hue: str | None = None, seed_dim: str = "seed",
     ax: Any = None, reference: dict[Any, float] | None = None, reference_label: str = "paper",
 ) -> Any:
     """``var`` against one axis: seed mean with ± std error bars, one line per ``hue`` value.
@@ -264,7 +268,8 @@ def against_axis(
     return ax
 
 
-def _held(ds: Any, var: str, keep: Sequence[str], seed_dim: str) -> tuple[Any, Any, Any] | None:
+def _held(ds: xr.Dataset, var: str, keep: Sequence[str],
+          seed_dim: str) -> tuple[Any, Any, Any] | None:
     """(piles that held, piles, the angle they held to) per drawn point, for Θs of a tilt
     archive (``found``, ``status``, ``theta_stable``); None for other variables."""
     if var != "theta_s" or not {"found", "status", "theta_stable"} <= set(ds.data_vars):
@@ -299,8 +304,8 @@ def save(ax: Any, path: str | Path | outputs.Target) -> Path:
 
 
 def series(
-    ds: Any, var: str = "v_x", axis: str = "aspect", offset: float = 0.2, time_dim: str = "time",
-    ax: Any = None, tmax: float | None = None,
+    ds: xr.Dataset, var: str = "v_x", axis: str = "aspect", offset: float = 0.2,
+    time_dim: str = "time", ax: Any = None, tmax: float | None = None,
 ) -> Any:
     """A time series per level of ``axis``, offset vertically for clarity (paper Fig. 4).
 

@@ -24,6 +24,7 @@ from ..archive.query import QueryError, missing_note, select
 from .figures import FORMATS, PlotError, _label, case_text
 
 if TYPE_CHECKING:
+    import xarray as xr
     from matplotlib.figure import Figure
 
 THETA = "history_theta"
@@ -34,7 +35,7 @@ PANELS = (("history_surface_length",), ("history_ke",), ("history_residual",))
 MARKERS = ("o", "s", "^", "v", "D")
 
 
-def one_case(ds: Any, where: dict[str, str]) -> Any:
+def one_case(ds: xr.Dataset, where: dict[str, str]) -> xr.Dataset:
     """The one case of ``ds`` that ``where`` selects, grid axes squeezed to scalars.
 
     Raises:
@@ -153,7 +154,8 @@ def history_figure(case: Any, title: str | None = None) -> Figure:
     return fig
 
 
-def save_figure(fig: Figure, path: str | Path | outputs.Target, archive: Any = None) -> Path:
+def save_figure(fig: Figure, path: str | Path | outputs.Target,
+                archive: xr.Dataset | None = None) -> Path:
     """Save ``fig`` as PNG or PDF (by the suffix); the partial-archive note of ``archive``
     (``query.missing_note``), when it has one, becomes the last line of the title.
 

@@ -25,7 +25,7 @@ import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from ..archive.dataset import ARCHIVE_STATUSES
 from ..archive.query import missing_note, reduce
 from ..archive.summary import PROVENANCE
 from ..outputs import REPORT_MARK
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 MARKER = REPORT_MARK  # what marks the page as ours (``outputs``)
 TABLE_VARIABLES = ("theta_s", "p_d", "p_d_bulk", "psi6", "slope_deg")
@@ -66,7 +69,7 @@ def _cell(mean: float, std: float, n: int, digits: int) -> str:
     return f"{mean:.{digits}f} ± {spread}"
 
 
-def seed_table(ds: Any, var: str, digits: int = 2) -> Any:
+def seed_table(ds: xr.Dataset, var: str, digits: int = 2) -> Any:
     """``var``'s mean ± sd (ddof = 1) and count over the seeds, one row per grid cell, shown
     as the figures show it (fractions in %): a ``pandas.DataFrame``."""
     import pandas as pd
@@ -116,7 +119,7 @@ def _figure_png(ax: Any, note: str | None) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _figure_axes(ds: Any, var: str) -> tuple[Any, str, str | None, list[str]] | None:
+def _figure_axes(ds: xr.Dataset, var: str) -> tuple[Any, str, str | None, list[str]] | None:
     """(dataset, x, hue, axes averaged) for the figures of ``var``: x the aspect ratio when
     varied, else the first axis; hue the next; further axes averaged (as ``--mean-over``)."""
     axes = [str(d) for d in ds[var].dims if d != SEED]
@@ -133,7 +136,7 @@ def _figure_axes(ds: Any, var: str) -> tuple[Any, str, str | None, list[str]] | 
     return ds, x, hue, extra
 
 
-def figures(ds: Any, var: str) -> list[tuple[str, str]]:
+def figures(ds: xr.Dataset, var: str) -> list[tuple[str, str]]:
     """(caption, base64 PNG) of ``var``: the line plot against the x axis (with the paper's
     Table I values for Θs and P_d against the aspect ratio), and the phase diagram when there
     is a second axis."""
@@ -158,7 +161,7 @@ def figures(ds: Any, var: str) -> list[tuple[str, str]]:
     return out
 
 
-def _provenance(ds: Any, source: str) -> str:
+def _provenance(ds: xr.Dataset, source: str) -> str:
     a = ds.attrs
     rows = [("archive", source)]
     rows += [(k, a[k]) for k in PROVENANCE if a.get(k) and k != "study_overrides"]
@@ -176,7 +179,7 @@ def _provenance(ds: Any, source: str) -> str:
     return f'<table class="kv">{body}</table>{study}'
 
 
-def _axes(ds: Any) -> str:
+def _axes(ds: xr.Dataset) -> str:
     import pandas as pd
 
     dims = [d for d in str(ds.attrs.get("dimensions_varied", "")).split() if d]
@@ -196,7 +199,7 @@ def _axes(ds: Any) -> str:
                            or (df[c] != "").any()]])
 
 
-def _cases(ds: Any) -> str:
+def _cases(ds: xr.Dataset) -> str:
     import pandas as pd
 
     status = np.asarray(ds["status"].values).astype(str)
@@ -217,7 +220,7 @@ def _cases(ds: Any) -> str:
     return "".join(parts)
 
 
-def _results(ds: Any, variables: Sequence[str]) -> str:
+def _results(ds: xr.Dataset, variables: Sequence[str]) -> str:
     from ..plots.figures import _label
 
     parts = []
@@ -243,7 +246,7 @@ def _results(ds: Any, variables: Sequence[str]) -> str:
     return "".join(parts) or "<p>No scalar result with a seed axis in this archive.</p>"
 
 
-def _verdicts(ds: Any, variables: Sequence[str]) -> tuple[str, str]:
+def _verdicts(ds: xr.Dataset, variables: Sequence[str]) -> tuple[str, str]:
     """The ordering (over the aspect ratio) and robustness sections, as the commands print."""
     from ..analysis import robustness
     from ..analysis.ordering import format_ordering, ordering
@@ -267,7 +270,7 @@ def _verdicts(ds: Any, variables: Sequence[str]) -> tuple[str, str]:
             f"<pre>{esc(robust.rstrip())}</pre>")
 
 
-def build_report(ds: Any, source: str = "") -> str:
+def build_report(ds: xr.Dataset, source: str = "") -> str:
     """The page of an archive Dataset (see the module docstring)."""
     a = ds.attrs
     title = str(a.get("title") or f"repose study {a.get('study_name', '?')}")

@@ -167,3 +167,17 @@ def test_range_values_reach_the_identity_rounded():
 def test_duplicate_range_values_are_refused():
     with pytest.raises(StudyErrors, match="distinct"):
         study("gamma = {start = 1, stop = 1, num = 3}")
+
+
+def test_spec_settings_typed_by_protocol():
+    """``CaseSpec.settings_as`` gives the settings as the class the protocol check found and
+    refuses another protocol's class (a programming error, not a user's)."""
+    from study_helpers import DATA
+
+    import engine
+    from workflows.study.loader import load_study
+
+    spec = load_study(str(DATA / "tiny.toml")).cases[0].spec
+    assert isinstance(spec.settings_as(engine.TiltSettings), engine.TiltSettings)
+    with pytest.raises(TypeError, match="'tilt' case has TiltSettings, not CollapseSettings"):
+        spec.settings_as(engine.CollapseSettings)
