@@ -154,17 +154,20 @@ END_REASONS = ("rest", "creep", "duration")
 class CollapseResult:
     """What the collapse protocol recorded (archived per case; module docstring)."""
 
-    time: NDArray[np.float64] = field(metadata=_meta("time", "time since the wall moved"))
+    time: NDArray[np.float64] = field(metadata=_meta("time", "time since the wall moved",
+                                                     ("time",)))
     v_x: NDArray[np.float64] = field(
-        metadata=_meta("length/time", "net x velocity of all mobile elements, sum of v_x")
+        metadata=_meta("length/time", "net x velocity of all mobile elements, sum of v_x",
+                       ("time",))
     )
     ke: NDArray[np.float64] = field(metadata=_meta(
-        "mass length^2/time^2", "kinetic energy of the grains per element"))
+        "mass length^2/time^2", "kinetic energy of the grains per element", ("time",)))
     moving_fraction: NDArray[np.float64] = field(
-        metadata=_meta("1", "fraction of elements faster than moving_speed"))
-    profile_x: NDArray[np.float64] = field(metadata=_meta("length", "column centre"))
+        metadata=_meta("1", "fraction of elements faster than moving_speed", ("time",)))
+    profile_x: NDArray[np.float64] = field(metadata=_meta("length", "column centre", ("profile",)))
     profile_h: NDArray[np.float64] = field(
-        metadata=_meta("length", "final height of the highest element centre per column")
+        metadata=_meta("length", "final height of the highest element centre per column",
+                       ("profile",))
     )
     slope_deg: float = field(metadata=_meta(
         "degree", "final slope of the pile's flank: the dynamic angle of repose Theta_r"))
@@ -242,9 +245,9 @@ class CollapseResult:
         "degree", "lattice orientation of the packing at t = 0 (bond orientation)"))
     lattice_order: float = field(metadata=_meta(
         "1", "bond-orientational order |Psi6| of the packing at t = 0"))
-    final_pos: NDArray[np.float64] = field(
-        metadata=_meta("length", "element centres (n_mobile, 2) at the end")
-    )
+    final_pos: NDArray[np.float64] = field(metadata=_meta(
+        "length", "element centres (n_mobile, 2) at the end", ("element", "xy"),
+        archived=False))
     at_rest: int = field(metadata=_meta("1", "1 if the pile came to rest before duration"))
     arrested: int = field(metadata=_meta("1", "1 if the pile came to rest or met the creep "
                                               "criterion"))

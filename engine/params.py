@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from functools import cache
 from typing import Any, Literal, NamedTuple, TypeVar
@@ -71,26 +72,50 @@ def udunits(model: str) -> str:
     return out + ("/" + " ".join(bottom) if bottom else "")
 
 
-def field_meta(units: str, long_name: str,
-               dims: tuple[str, ...] = ()) -> dict[str, str | tuple[str, ...]]:
+def field_meta(units: str, long_name: str, dims: tuple[str, ...] = (),
+               archived: bool = True) -> dict[str, str | bool | tuple[str, ...]]:
     """Metadata of a result or parameter field.
 
     Args:
         units: the unit in the paper's model units ('length/time', 'degree', 's', '1').
         long_name: what it is.
-        dims: names of the dimensions of an n-D result (its archive variable gets them after
-            the grid's).
+        dims: names of the dimensions of an array result, one per axis (its archive variable
+            gets them after the grid's; a tuple of arrays, one per window, names the tuple's
+            axis first). Every array result declares them: the archive infers none.
+        archived: False for an array result the archive leaves out (the collapse's final
+            positions: the pictures compute them again).
 
     Returns:
         ``units``: a valid UDUNITS expression (``udunits``: model units are '1'); ``units_model``:
-        the model unit when it differs; ``long_name``; ``dims`` when given.
+        the model unit when it differs; ``long_name``; ``dims`` when given; ``archived`` when
+        False.
     """
-    meta: dict[str, str | tuple[str, ...]] = {"units": udunits(units), "long_name": long_name}
+    meta: dict[str, str | bool | tuple[str, ...]] = {"units": udunits(units),
+                                                     "long_name": long_name}
     if meta["units"] != units:
         meta["units_model"] = units
     if dims:
         meta["dims"] = dims
+    if not archived:
+        meta["archived"] = False
     return meta
+
+
+def declared_dims(owner: str, name: str, meta: Mapping[str, Any]) -> tuple[str, ...] | None:
+    """The dimensions an array result's metadata declares (``field_meta(dims=…)``), or None
+    when it is not archived (``archived=False``).
+
+    Raises:
+        TypeError: it declares none (a programming error: the archive infers no dimension).
+    """
+    if meta.get("archived", True) is False:
+        return None
+    dims = meta.get("dims")
+    if not dims:
+        raise TypeError(f"{owner}.{name}: an array result without declared dims; declare "
+                        "them in its metadata: field_meta(units, long_name, dims=(...)), or "
+                        "archived=False")
+    return tuple(str(d) for d in dims)
 
 
 def param(default: T, units: str, long_name: str) -> T:

@@ -236,27 +236,31 @@ class TiltResult:
         metadata=_meta("", "what fired: displacement, moving_at_cap, not_converged; or why "
                            "nothing did: max_angle, no_surface_grains")
     )
-    history_theta: NDArray[np.float64] = field(metadata=_meta("degree", "tilt angle of each row"))
+    history_theta: NDArray[np.float64] = field(metadata=_meta("degree", "tilt angle of each row",
+                                                              ("history",)))
     history_fraction: NDArray[np.float64] = field(
-        metadata=_meta("1", "fraction displaced beyond the threshold from the reference")
+        metadata=_meta("1", "fraction displaced beyond the threshold from the reference",
+                       ("history",))
     )
     history_fraction_small: NDArray[np.float64] = field(
-        metadata=_meta("1", "fraction displaced beyond a quarter of the threshold")
+        metadata=_meta("1", "fraction displaced beyond a quarter of the threshold", ("history",))
     )
     history_surface_length: NDArray[np.float64] = field(
-        metadata=_meta("1", "surface length moved beyond the surface threshold, in r_g")
+        metadata=_meta("1", "surface length moved beyond the surface threshold, in r_g",
+                       ("history",))
     )
     history_moving: NDArray[np.float64] = field(
-        metadata=_meta("1", "fraction of elements faster than rest_vmax")
+        metadata=_meta("1", "fraction of elements faster than rest_vmax", ("history",))
     )
     history_ke: NDArray[np.float64] = field(
-        metadata=_meta("mass length^2/time^2", "kinetic energy per element")
+        metadata=_meta("mass length^2/time^2", "kinetic energy per element", ("history",))
     )
     history_evaluations: NDArray[np.float64] = field(
-        metadata=_meta("1", "force evaluations of the row (steps: time steps)")
+        metadata=_meta("1", "force evaluations of the row (steps: time steps)", ("history",))
     )
     history_residual: NDArray[np.float64] = field(
-        metadata=_meta("1", "aqs: final max grain force / weight (torque / weight r_g)")
+        metadata=_meta("1", "aqs: final max grain force / weight (torque / weight r_g)",
+                       ("history",))
     )
     force_evaluations: int = field(
         metadata=_meta("1", "force evaluations of the tilt (steps, ramp: time steps)")

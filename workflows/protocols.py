@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 import engine
+from engine.params import declared_dims
 
 from .analysis.structure import STRUCTURE_ATTRS
 
@@ -66,9 +67,8 @@ class Protocol:
         return tuple(dict.fromkeys([*own, *PREP_NAMES, *STRUCTURE_NAMES, *CASE_NAMES]))
 
     def result_dims(self) -> tuple[str, ...]:
-        """The dimensions its array results get in the archive (``execution.tasks``'s rules):
-        the ``dims`` their metadata names, else ``time``, their name's first word
-        (history_theta, profile_x) or ``<name>_index``."""
+        """The dimensions its array results get in the archive: those their fields' metadata
+        declares (``engine.params.declared_dims``; an array result without is refused)."""
         if self.result is None:
             return ()
         hints = typing.get_type_hints(self.result)
@@ -77,9 +77,7 @@ class Protocol:
             hint = hints.get(f.name)
             if typing.get_origin(hint) not in (np.ndarray, tuple) and hint is not np.ndarray:
                 continue
-            dims = f.metadata.get("dims")
-            out += list(dims) if dims else [
-                "time", f.name.split("_", 1)[0], f"{f.name}_index"]
+            out += declared_dims(self.result.__name__, f.name, f.metadata) or ()
         return tuple(dict.fromkeys(out))
 
 

@@ -19,7 +19,6 @@ import os
 import socket
 import time
 import traceback
-from collections.abc import Mapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -27,6 +26,7 @@ import numba
 import numpy as np
 
 import engine
+from engine.params import declared_dims
 
 from ..analysis.structure import STRUCTURE_ATTRS, analyze_packing
 from ..protocols import STRUCTURE_RENAMED
@@ -65,15 +65,12 @@ def _as_vector(v: Any) -> np.ndarray | None:
     return arr
 
 
-def _as_array(v: Any, m: Mapping[str, Any]) -> np.ndarray | None:
-    """An n-D float array (n >= 2) of a field whose metadata names as many ``dims``, or None.
+def _as_array(v: Any, dims: tuple[str, ...]) -> np.ndarray | None:
+    """An n-D float array (n >= 2) of a field declaring as many ``dims``, or None.
 
     A tuple of arrays (one per trajectory window) is stacked along the first dimension, each
     padded with NaN to the largest shape (a window cut short by the end of the run is shorter).
     """
-    dims = m.get("dims") or ()
-    if len(dims) < 2 or not isinstance(v, np.ndarray | list | tuple):
-        return None
     parts = [np.asarray(x, dtype=np.float64) for x in v] if isinstance(v, list | tuple) else None
     if parts is None:
         arr = np.asarray(v, dtype=np.float64)
@@ -89,52 +86,39 @@ def _as_array(v: Any, m: Mapping[str, Any]) -> np.ndarray | None:
 
 
 def result_variables(result: Any, prefix: str = "") -> tuple[dict[str, Any], dict[str, dict]]:
-    """Numbers, strings and 1-D arrays of a result dataclass, with their metadata.
+    """Numbers, strings and arrays of a result dataclass, with their metadata.
 
-    Dimensions of 1-D fields, unless the field's metadata names ``dims``: an array as long as a
-    field named ``time`` gets 'time' (``time`` itself becomes its coordinate); arrays whose names
-    share a first word (``profile_x``, ``profile_h``) and a length share the dimension named by
-    that word ('profile'); any other gets '<name>_index'. An n-D field (or a tuple of arrays, such
-    as the trajectory windows) is kept, as nested lists, when its metadata names its ``dims``;
-    other n-D and ragged fields are not archived. Integers and booleans are kept as integers.
+    An array result (an array, or a tuple of numbers or of arrays, such as the trajectory
+    windows) has the dimensions its field's metadata declares (``engine.params.field_meta``,
+    ``dims``); one declared ``archived=False`` is left out. A 1-D result is kept as a list of
+    floats, an n-D one (a tuple of arrays stacked, NaN-padded) as nested lists. Integers and
+    booleans are kept as integers.
+
+    Raises:
+        TypeError: an array result that declares no dims (``engine.params.declared_dims``), or
+            whose value does not have as many axes as it declares: programming errors.
     """
     values: dict[str, Any] = {}
     meta: dict[str, dict[str, Any]] = {}
     if result is None:
         return values, meta
-    if dataclasses.is_dataclass(result):
-        items = [(f.name, getattr(result, f.name), dict(f.metadata))
-                 for f in dataclasses.fields(result)]
-    elif isinstance(result, Mapping):
-        items = [(k, v, {}) for k, v in result.items()]
-    else:
-        raise TypeError(f"result of type {type(result).__name__} is not a dataclass or mapping")
-    vectors = {name: a for name, v, _m in items if isinstance(v, np.ndarray | list | tuple)
-               and (a := _as_vector(v)) is not None}
-    n_time = len(vectors["time"]) if "time" in vectors else None
-    words: dict[tuple[str, int], int] = {}
-    for name, a in vectors.items():
-        if "_" in name:
-            words[(name.split("_", 1)[0], len(a))] = words.get((name.split("_", 1)[0], len(a)),
-                                                              0) + 1
-    for name, v, m in items:
+    if not dataclasses.is_dataclass(result):
+        raise TypeError(f"result of type {type(result).__name__} is not a dataclass")
+    owner = type(result).__name__
+    for f in dataclasses.fields(result):
+        name, v, m = f.name, getattr(result, f.name), f.metadata
         key = name if (not prefix or name.startswith(prefix)) else prefix + name
-        grid = _as_array(v, m)
-        if grid is not None:  # an n-D result whose metadata names its dimensions
-            values[key] = grid.tolist()
-            meta[key] = {"dims": list(m["dims"])}
-        elif name in vectors:
-            arr = vectors[name]
-            word = name.split("_", 1)[0]
-            if m.get("dims"):
-                dims = tuple(m["dims"])
-            elif n_time is not None and len(arr) == n_time:
-                dims = ("time",)
-            elif "_" in name and words.get((word, len(arr)), 0) > 1:
-                dims = (prefix + word if prefix else word,)
-            else:
-                dims = (f"{key}_index",)
-            values[key] = [float(x) for x in arr.astype(np.float64)]
+        if isinstance(v, np.ndarray | list | tuple):
+            dims = declared_dims(owner, name, m)
+            if dims is None:
+                continue
+            arr = _as_vector(v) if len(dims) == 1 else _as_array(v, dims)
+            if arr is None:
+                raise TypeError(f"{owner}.{name}: a value of shape "
+                                f"{np.shape(v) if not isinstance(v, tuple) else 'ragged'} "
+                                f"for the declared dims {dims}")
+            values[key] = ([float(x) for x in arr.astype(np.float64)] if len(dims) == 1
+                           else arr.tolist())
             meta[key] = {"dims": list(dims)}
         elif isinstance(v, bool | np.bool_ | int | float | np.integer | np.floating | str):
             values[key] = _plain(v)

@@ -146,3 +146,29 @@ def test_param_attrs_from_the_engine_field_metadata():
     # a text coordinate has no units
     assert archive.param_attrs(params["scene.preparation"]) == {
         "long_name": "preparation", "parameter": "scene.preparation"}
+
+
+# the result dimensions of each array variable after the grid's, as the archive had them when
+# they were inferred from the field names (the engine's field metadata declares them now)
+TILT_DIMS = {"fail_depth_share": ("depth",), **{f"history_{n}": ("history",) for n in (
+    "theta", "fraction", "fraction_small", "surface_length", "moving", "ke", "evaluations",
+    "residual")}}
+COLLAPSE_DIMS = {
+    "time": ("time",), "v_x": ("time",), "ke": ("time",), "moving_fraction": ("time",),
+    "profile_x": ("profile",), "profile_h": ("profile",), "depth_share": ("depth",),
+    **{f"log_{n}": ("log_sample",) for n in ("time", "slope", "height", "com_x")},
+    "window_times": ("window",), "window_angles": ("window", "window_sample", "grain"),
+    "windows": ("window", "window_sample", "element", "xy"),
+    "window_velocities": ("window", "window_sample", "element", "xy")}
+
+
+@pytest.mark.parametrize(("which", "expected"), [("tilt", TILT_DIMS),
+                                                 ("collapse", COLLAPSE_DIMS)])
+def test_result_dims_are_the_declared_ones(which, expected, request):
+    path, study = request.getfixturevalue(f"{which}_archive")
+    ds = xr.open_dataset(path)
+    grid = set(study.grid.dims)
+    extra = {str(v): tuple(str(d) for d in ds[v].dims if d not in grid)
+             for v in ds.variables if str(v) not in ds.dims or str(v) == "time"}
+    assert {v: d for v, d in extra.items() if d} == expected
+    assert "final_pos" not in ds  # declared archived=False

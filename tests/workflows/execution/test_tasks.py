@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from engine.params import field_meta
 from workflows.archive.dataset import open_archive
 from workflows.execution import execute, tasks
 from workflows.execution.store import Store
@@ -67,28 +68,58 @@ def test_study_with_bad_cases_goes_on_and_archives_status(tiny_path, tmp_path):
     assert np.isnan(ds.theta_s.sel(aspect=1, seed=0, n_elements=100).item())
 
 
-def test_result_variables_dims_from_names_and_time():
+def test_result_variables_dims_as_declared():
     @dataclasses.dataclass
     class R:
-        time: np.ndarray = dataclasses.field(metadata={"units": "time", "long_name": "t"})
-        v_x: np.ndarray = dataclasses.field(metadata={"units": "length/time"})
-        profile_x: np.ndarray = dataclasses.field(default_factory=lambda: np.arange(3.0))
-        profile_h: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(3))
-        windows: tuple = (np.zeros((2, 3, 2)), np.zeros((1, 3, 2)))
+        time: np.ndarray = dataclasses.field(metadata=field_meta("time", "t", ("time",)))
+        v_x: np.ndarray = dataclasses.field(metadata=field_meta("length/time", "v", ("time",)))
+        profile_x: np.ndarray = dataclasses.field(default_factory=lambda: np.arange(3.0),
+                                                  metadata={"dims": ("profile",)})
         frames: tuple = dataclasses.field(default=(np.ones((2, 3, 2)), np.ones((1, 3, 2))),
                                           metadata={"dims": ("w", "s", "e", "xy")})
+        final: np.ndarray = dataclasses.field(default_factory=lambda: np.ones((3, 2)),
+                                              metadata={"dims": ("e", "xy"), "archived": False})
         n: int = 3
         label: str = "x"
 
     v, m = tasks.result_variables(R(np.arange(4.0), np.ones(4)))
     assert m["time"]["dims"] == ["time"] and m["v_x"]["dims"] == ["time"]
-    assert m["profile_x"]["dims"] == ["profile"] == m["profile_h"]["dims"]
-    assert "windows" not in v  # n-D without named dims: not archived
-    # with named dims: stacked, the shorter window NaN-padded
+    assert m["profile_x"]["dims"] == ["profile"] and v["profile_x"] == [0.0, 1.0, 2.0]
+    assert "final" not in v  # declared archived=False
+    # n-D: stacked, the shorter window NaN-padded
     assert m["frames"]["dims"] == ["w", "s", "e", "xy"]
     frames = np.array(v["frames"])
     assert frames.shape == (2, 2, 3, 2) and np.isnan(frames[1, 1]).all() and frames[1, 0].sum() == 6
-    assert v["n"] == 3 and v["label"] == "x" and m["v_x"]["units"] == "length/time"
+    assert v["n"] == 3 and v["label"] == "x" and m["v_x"]["units"] == "1"
+    assert m["v_x"]["units_model"] == "length/time"
+
+
+def test_result_array_without_declared_dims_is_refused():
+    """No dimension is inferred from a field's name: an array result that declares none is a
+    programming error, named, before anything reaches the archive."""
+    @dataclasses.dataclass
+    class R:
+        profile_x: np.ndarray = dataclasses.field(default_factory=lambda: np.arange(3.0))
+
+    with pytest.raises(TypeError, match=r"R\.profile_x: an array result without declared dims"):
+        tasks.result_variables(R())
+
+    @dataclasses.dataclass
+    class S:
+        pos: np.ndarray = dataclasses.field(default_factory=lambda: np.ones((3, 2)),
+                                            metadata={"dims": ("element",)})
+
+    with pytest.raises(TypeError, match=r"S\.pos: .* for the declared dims"):  # axes differ
+        tasks.result_variables(S())
+
+
+def test_protocol_result_dims_are_declared():
+    from workflows.protocols import PROTOCOLS
+
+    assert PROTOCOLS["tilt"].result_dims() == ("history", "depth")
+    assert PROTOCOLS["collapse"].result_dims() == (
+        "time", "profile", "log_sample", "window", "window_sample", "element", "xy", "grain",
+        "depth")
 
 
 @pytest.mark.parametrize("method", ["lattice", "drop"])
