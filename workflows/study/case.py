@@ -158,6 +158,11 @@ class CaseSpec(Generic[S]):
         return prep, self.protocol.cost(self.settings, dt, n)
 
 
+def allowed_of(e: engine.ParameterError) -> str:
+    """What an engine refusal that names no study key allows, with the field it names."""
+    return f"{e.allowed_text} ({e.owner}.{e.name})"
+
+
 def _construct(cls: type, kwargs: dict[str, Any], paths: Mapping[str, str]) -> Any:
     """cls(**kwargs); an engine ParameterError becomes a KeyRefused naming the study key."""
     try:

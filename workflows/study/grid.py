@@ -32,11 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from engine.errors import ParameterError
+
 from . import identity
-from .case import CaseSpec, KeyRefused, ProtocolSettings, build_spec
+from .case import CaseSpec, KeyRefused, ProtocolSettings, allowed_of, build_spec
 from .errors import StudyError
 from .names import group_name_problem, names_in_use
-from .schema import INT64, INT64_TEXT, MISSING, Schema
+from .schema import INT64, INT64_TEXT, MISSING, Schema, TypeRefused
 
 RANGE_KEYS = frozenset({"start", "stop", "num", "step", "scale"})
 SEED_PATH = "scene.seed"
@@ -162,8 +164,8 @@ def _values(
         for v in spec:
             try:
                 out.append(p.coerce(v))
-            except TypeError as e:
-                errors.append(StudyError(file, key, spec, f"a list of {e}"))
+            except TypeRefused as e:
+                errors.append(StudyError(file, key, spec, f"a list of {e.allowed}"))
                 return None
         if distinct and len(set(out)) != len(out):
             errors.append(StudyError(file, key, spec, "distinct values (a value repeats)"))
@@ -474,8 +476,8 @@ def check_cases(
             if key is not None and e.path != SEED_PATH:
                 shared[key] = (None, None, k)
             continue
-        except (ValueError, TypeError) as e:
-            k = ("grid", "", str(e))
+        except ParameterError as e:
+            k = ("grid", "", allowed_of(e))
             found.setdefault(k, [0, point, MISSING])[0] += 1
             if key is not None:
                 shared[key] = (None, None, k)

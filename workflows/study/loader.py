@@ -24,12 +24,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from engine.errors import ParameterError
+
 from .. import protocols
 from ..protocols import Protocol
-from .case import KeyRefused, build_spec
+from .case import KeyRefused, allowed_of, build_spec
 from .errors import StudyError, StudyErrors, format_value
 from .grid import RANGE_KEYS, Case, Grid, check_cases, expand, parse_grid
-from .schema import MISSING, TABLES, Schema, build_schema, flatten_table
+from .schema import MISSING, TABLES, Schema, TypeRefused, build_schema, flatten_table
 
 
 # -------------------------------------------------------------------------------- study
@@ -205,8 +207,8 @@ def check_values(
                 continue
             try:
                 given[path] = p.coerce(value)
-            except TypeError as e:
-                errors.append(StudyError(file, path, value, str(e)))
+            except TypeRefused as e:
+                errors.append(StudyError(file, path, value, e.allowed))
     values: dict[str, Any] = {}
     for path, p in schema.params.items():
         if path in given:
@@ -253,7 +255,7 @@ def check_objects(
         try:
             build_spec(values, schema, check=True)
             return True
-        except (ValueError, TypeError):
+        except (KeyRefused, ParameterError):
             pass
     bad = []
     for path in given:
@@ -265,8 +267,8 @@ def check_objects(
             if e.path == path:  # refused on its own (a refusal naming another key is a
                 errors.append(StudyError(file, path, values[path], e.allowed + context))
                 bad.append(path)  # combination, reported by the combined try below)
-        except (ValueError, TypeError) as e:
-            errors.append(StudyError(file, path, values[path], str(e) + context))
+        except ParameterError as e:
+            errors.append(StudyError(file, path, values[path], allowed_of(e) + context))
             bad.append(path)
     if not combined or bad:
         return not bad  # combinations are judged once every key is acceptable on its own
@@ -280,8 +282,8 @@ def _try_all(file: str, values: Mapping[str, Any], schema: Schema, errors: list[
     except KeyRefused as e:
         errors.append(StudyError(file, e.path, values.get(e.path, MISSING), e.allowed + context))
         return False
-    except (ValueError, TypeError) as e:
-        errors.append(StudyError(file, "study", MISSING, str(e) + context))
+    except ParameterError as e:
+        errors.append(StudyError(file, "study", MISSING, allowed_of(e) + context))
         return False
     return True
 

@@ -50,6 +50,18 @@ MISSING = StudyError.MISSING
 # integers the archive holds: netCDF int64 (seed 2^64 ran every case and then wrote no archive)
 INT64 = (-(2**63), 2**63 - 1)
 INT64_TEXT = "an integer in [-2^63, 2^63 - 1] (the archive's int64)"
+
+
+class TypeRefused(TypeError):
+    """A TOML value of a type (or a choice) the key does not take (``Param.coerce``).
+
+    Attributes:
+        allowed: what the key takes, in words (``Param.describe_type``).
+    """
+
+    def __init__(self, allowed: str) -> None:
+        self.allowed = allowed
+        super().__init__(allowed)
 TABLES: tuple[str, ...] = ("study", "scene", "model", "protocol", "outputs", "grid")
 # scene/model keys that are not engine dataclass fields
 RUN_EXCLUDED = ("parallel",)
@@ -118,40 +130,40 @@ class Param:
         """Check a TOML value's type and convert it (int → float for float keys).
 
         Raises:
-            TypeError: with the allowed type in words.
+            TypeRefused: naming what the key takes.
         """
         k = self.kind
         if k == "float":
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             return float(value)
         if k == "int":
             if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             if not INT64[0] <= value <= INT64[1]:
-                raise TypeError(INT64_TEXT)
+                raise TypeRefused(INT64_TEXT)
             return int(value)
         if k == "str":
             if not isinstance(value, str):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             if self.choices and value not in self.choices:
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             return value
         if k == "bool":
             if not isinstance(value, bool):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             return value
         if k == "list[str]":
             if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             return tuple(value)
         if k == "list[float]":
             if not isinstance(value, list) or any(
                     isinstance(v, bool) or not isinstance(v, int | float) for v in value):
-                raise TypeError(self.describe_type())
+                raise TypeRefused(self.describe_type())
             return tuple(float(v) for v in value)
         if isinstance(value, dict | list):
-            raise TypeError("a scalar value")
+            raise TypeRefused("a scalar value")
         return value
 
 

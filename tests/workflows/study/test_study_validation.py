@@ -7,7 +7,7 @@ prints every problem and exits non-zero.
 from __future__ import annotations
 
 import pytest
-from study_helpers import BASE, TILT_SETTINGS, repose_cli, write_study
+from study_helpers import BASE, TILT_SETTINGS, TINY, repose_cli, write_study
 
 from workflows.study.errors import StudyError, StudyErrors
 from workflows.study.loader import load_study, loads_study
@@ -360,3 +360,42 @@ def test_lbfgs_with_static_friction_is_refused_naming_the_minimiser():
 def test_sleeping_grains_in_a_dynamic_tilt_are_refused_naming_the_key():
     text = BASE + '[model]\nsleep = true\n'
     assert one(text).startswith("s.toml: model.sleep = true — allowed: false with the tilt's")
+
+
+def test_unmapped_engine_refusal_gives_its_allowed_values(monkeypatch):
+    import engine
+
+    monkeypatch.setattr(engine, "check_preparation", lambda *a, **k: (_ for _ in ()).throw(
+        engine.ParameterError("Foo", "bar", 1, "a bar of at most 0")))
+    with pytest.raises(StudyErrors) as e:
+        load_study(str(TINY))
+    assert {x.allowed for x in e.value.errors} == {"a bar of at most 0 (Foo.bar)"}
+
+
+def test_grid_engine_refusal_gives_its_allowed_values(monkeypatch):
+    import engine
+    from workflows.study import case
+
+    build = case.build_spec
+
+    def spec(values, schema, check=True):  # type: ignore[no-untyped-def]
+        if check and values.get("scene.aspect") == 2:
+            raise engine.ParameterError("Foo", "bar", 1, "a bar of at most 0")
+        return build(values, schema, check)
+
+    monkeypatch.setattr("workflows.study.grid.build_spec", spec)
+    with pytest.raises(StudyErrors) as e:
+        load_study(str(TINY))
+    assert [x.allowed for x in e.value.errors if "Foo" in x.allowed] == [
+        "a bar of at most 0 (Foo.bar) (in 2 of 4 cases, e.g. aspect = 2, seed = 0)"]
+
+
+def test_type_refusal_names_the_schema_type():
+    from workflows.study.schema import build_schema
+
+    with pytest.raises(StudyErrors) as e:
+        load_study(str(TINY), ["scene.feed=3", "grid.aspect=[1, 2.5]"])
+    allowed = {x.key: x.allowed for x in e.value.errors}
+    params = build_schema("tilt").params
+    assert allowed["scene.feed"] == params["scene.feed"].describe_type()
+    assert allowed["grid.aspect"] == "a list of " + params["scene.aspect"].describe_type()
