@@ -300,15 +300,7 @@ def _lattice_grains(
     y_max: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Centres and angles of n-mers tiled on free lattice sites (see module docstring)."""
-    n = shape.n_elements
-    if n > 1:
-        # the grain's elements go on neighbouring sites: its bonds must be the lattice spacing
-        bond = np.hypot(*np.diff(shape.offsets, axis=0).T)
-        if not np.allclose(bond, 2.0 * radius, rtol=1e-9, atol=0.0):
-            raise ParameterError("PrepareSettings", "method", "lattice",
-                                 f"a grain of elements 2 r_g = {2 * radius:g} apart (the lattice "
-                                 f"spacing; this one: {float(bond.min()):g}); other grains: "
-                                 "'drop'")
+    n = shape.n_elements  # its bonds are the lattice spacing: check_scene
     sites, index = lattice_sites(box, radius, y_max)
     free = np.ones(sites.shape[0], dtype=bool)
     coms: list[NDArray[np.float64]] = []
@@ -485,11 +477,13 @@ def check_scene(box: Box, shape: Shape, contact: ContactParams,
     """Refuse a scene that cannot hold its grains, before any work (the study's checks are
     these): an element wider than the space between the lined walls (4 r_g > width), a grain
     longer than that space (``grain_length`` > width - 2 r_g: the lining's element centres are
-    at x = 0 and width), fewer elements wanted than one grain has.
+    at x = 0 and width), fewer elements wanted than one grain has, a lattice of grains whose
+    elements are not 2 r_g apart (they sit on neighbouring lattice sites).
 
     Raises:
-        ParameterError: naming ContactParams.radius, Shape.n (the element count) or
-            PrepareSettings.n_elements.
+        ParameterError: naming ContactParams.radius, Shape.n (the element count),
+            PrepareSettings.n_elements or Shape.spacing (the element spacing of a lattice's
+            grains).
     """
     r = contact.radius
     inner = box.right_x
@@ -514,6 +508,13 @@ def check_scene(box: Box, shape: Shape, contact: ContactParams,
     if settings.fill_height is None and settings.n_elements < n:
         raise ParameterError("PrepareSettings", "n_elements", settings.n_elements,
                              f">= {n}, the elements of one {shape.name}")
+    if settings.method == "lattice" and n > 1:
+        bond = np.hypot(*np.diff(shape.offsets, axis=0).T)
+        if not np.allclose(bond, 2.0 * r, rtol=1e-9, atol=0.0):
+            raise ParameterError("Shape", "spacing", float(bond.min()),
+                                 f"2 r_g = {2 * r:g} with preparation = 'lattice' (the grains' "
+                                 "elements sit on neighbouring lattice sites); other spacings: "
+                                 "'drop'")
 
 
 def check_preparation(box: Box, contact: ContactParams, run: RunParams,

@@ -37,14 +37,20 @@ def test_choices_come_from_the_literal_types():
 
 def test_lattice_refuses_a_grain_off_the_lattice_spacing():
     """Elements of a grain go on neighbouring lattice sites (2 r_g apart): a dimer at 0.4 has no
-    lattice placement, and is refused rather than placed off the sites."""
-    from engine import Box, PrepareSettings, linear_nmer, prepare
+    lattice placement, and is refused rather than placed off the sites, by the one scene check
+    (``check_scene``) that ``prepare`` and the study's check both call."""
+    from engine import Box, ContactParams, PrepareSettings, check_scene, linear_nmer, prepare
 
+    settings = PrepareSettings(method="lattice", n_elements=40)
     with pytest.raises(engine.ParameterError) as err:
-        prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4),
-                settings=PrepareSettings(method="lattice", n_elements=40))
-    assert (err.value.owner, err.value.name) == ("PrepareSettings", "method")
-    assert "0.8" in str(err.value) and "0.4" in str(err.value)
+        check_scene(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), ContactParams(), settings)
+    assert (err.value.owner, err.value.name, err.value.value) == ("Shape", "spacing", 0.4)
+    assert "2 r_g = 0.8" in err.value.allowed_text
+    with pytest.raises(engine.ParameterError) as again:
+        prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), settings=settings)
+    assert str(again.value) == str(err.value)
+    check_scene(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), ContactParams(),
+                PrepareSettings(method="drop", n_elements=40))  # a drop takes any spacing
 
 
 @pytest.mark.parametrize(("call", "owner", "name"), [

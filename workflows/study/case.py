@@ -308,15 +308,11 @@ def check_spec(o: CaseSpec[ProtocolSettings], paths: Mapping[str, Mapping[str, s
             key = {"MinimizeSettings": "protocol.minimize.method",
                    "RunParams": f"model.{e.name}"}.get(e.owner, "protocol.mode")
             raise KeyRefused(key, e.allowed_text) from e
-    # the radius, the grain and one grain's elements against the box: the worker's check
+    # the radius, the grain, one grain's elements and a lattice's spacing against the box:
+    # the worker's check
     _engine_check(o, paths, engine.check_scene, o.box, o.shape, o.contact, o.prepare)
     r = o.contact.radius
     inner = o.box.right_x
-    if (o.prepare.method == "lattice" and o.aspect > 1
-            and not math.isclose(o.spacing, 2.0 * r, rel_tol=1e-9)):
-        raise KeyRefused("scene.spacing",
-                         f"2 r_g = {2 * r:g} with preparation = 'lattice' (the grains' elements "
-                         "sit on neighbouring lattice sites); other spacings: 'drop'")
     height = o.box.height
     if o.prepare.fill_height is not None:
         if o.prepare.fill_height > height - r:

@@ -399,3 +399,12 @@ def test_type_refusal_names_the_schema_type():
     params = build_schema("tilt").params
     assert allowed["scene.feed"] == params["scene.feed"].describe_type()
     assert allowed["grid.aspect"] == "a list of " + params["scene.aspect"].describe_type()
+
+
+def test_lattice_spacing_refused_by_the_engine_check_naming_the_key():
+    """The study's lattice-spacing refusal is ``engine.check_scene``'s (the worker's check)."""
+    with pytest.raises(StudyErrors) as e:
+        load_study(str(TINY), ["scene.spacing=0.5"])
+    (err,) = e.value.errors
+    assert err.key == "scene.spacing" and err.value == 0.5
+    assert err.allowed.startswith("2 r_g = 0.8 with preparation = 'lattice'")
