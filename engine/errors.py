@@ -35,8 +35,9 @@ class ParameterError(EngineError, ValueError):
     layer) name its own key for the field without reading the text.
 
     Attributes:
-        owner: the class whose field it is ('ContactParams', 'TiltSettings', …).
-        name: the field name.
+        owner: the class whose field it is ('ContactParams', 'TiltSettings', 'State', …), or
+            the function whose argument it is ('delaunay_neighbors', 'build_state').
+        name: the field (or argument) name.
         value: the refused value.
         allowed: what would be accepted: a sentence, or the tuple of a choice field's values.
     """

@@ -31,9 +31,8 @@ class Shape:
     def __post_init__(self) -> None:
         off = np.ascontiguousarray(self.offsets, dtype=np.float64)
         if off.ndim != 2 or off.shape[1] != 2 or off.shape[0] < 1:
-            raise ValueError(
-                f"Shape {self.name!r}: offsets must have shape (n >= 1, 2), got {off.shape}"
-            )
+            raise ParameterError("Shape", "offsets", off.shape,
+                                 f"an array of shape (n >= 1, 2) (shape {self.name!r})")
         off = off - off.mean(axis=0)
         object.__setattr__(self, "offsets", off)
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import ParameterError
 from .shapes import Shape
 
 _FLOAT_FIELDS = (
@@ -136,7 +137,7 @@ class State:
         }
         for name, (got, want) in checks.items():
             if got != want:
-                raise ValueError(f"State.{name} has shape {got}; expected {want}")
+                raise ParameterError("State", name, got, f"an array of shape {want}")
         self.gravity_angle = float(self.gravity_angle)
         self.time = float(self.time)
         self.step = int(self.step)
@@ -181,7 +182,9 @@ class State:
         missing = [n for n in names
                    if n not in arrays and n not in HISTORY_FIELDS + SLEEP_FIELDS]
         if missing:
-            raise ValueError(f"State.from_arrays: missing {missing}")
+            raise ParameterError("State", "from_arrays", sorted(arrays),
+                                 f"arrays of every State field (State.to_arrays); missing: "
+                                 f"{', '.join(missing)}")
         return cls(**{n: arrays[n] for n in names if n in arrays})  # type: ignore[arg-type]
 
     def wake_all(self) -> None:
@@ -218,9 +221,9 @@ def build_state(
     coms = np.asarray(coms, dtype=np.float64).reshape(-1, 2)
     angles = np.asarray(angles, dtype=np.float64).reshape(-1)
     if not (len(shapes) == coms.shape[0] == angles.shape[0]):
-        raise ValueError(
-            f"build_state: {len(shapes)} shapes, {coms.shape[0]} centres, {angles.shape[0]} angles"
-        )
+        raise ParameterError("build_state", "coms", coms.shape[0],
+                             f"one centre and one angle per shape ({len(shapes)} shapes, "
+                             f"{angles.shape[0]} angles)")
     # (size, mass, inertia) once per distinct shape object, and arrays filled at once when every
     # grain is the same object: a drop builds its state again for every grain it releases (the
     # per-grain Python work was 40 % of a 705-element drop's CPU time)

@@ -45,6 +45,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay
 
+from .errors import ParameterError
+
 BOND_FACTOR = 1.5
 MAX_HOLE_CELLS = 10.0
 
@@ -108,11 +110,11 @@ def delaunay_neighbors(
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 3:
-        raise ValueError(f"delaunay_neighbors: pos must have shape (n >= 3, 2), got {pos.shape}")
-    if not r_g > 0 or not bond_factor > 0:
-        raise ValueError(
-            f"delaunay_neighbors: r_g = {r_g!r}, bond_factor = {bond_factor!r}; allowed: > 0"
-        )
+        raise ParameterError("delaunay_neighbors", "pos", pos.shape,
+                             "an array of shape (n >= 3, 2)")
+    for name, value in (("r_g", r_g), ("bond_factor", bond_factor)):
+        if not value > 0:
+            raise ParameterError("delaunay_neighbors", name, value, "> 0")
     n = pos.shape[0]
     cutoff = bond_factor * 2.0 * r_g
     tri = Delaunay(pos)

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 
+import numpy as np
 import pytest
 
 import engine
 from engine.params import DYNAMICS, INTEGRATORS, choices
+from engine.surface import delaunay_neighbors
+
+
+def _one_grain() -> engine.State:
+    return engine.build_state([engine.linear_nmer(1, 0.8)], np.array([[1.0, 1.0]]), np.zeros(1),
+                              np.zeros((0, 2)), np.zeros(0, np.int64), 1.0, 0.4)
 
 
 @pytest.mark.parametrize(("cls", "kwargs", "name", "allowed"), [
@@ -64,6 +72,16 @@ def test_lattice_refuses_a_grain_off_the_lattice_spacing():
     (lambda: engine.check_preparation(
         engine.Box(floor="smooth"), engine.ContactParams(), engine.RunParams(),
         engine.PrepareSettings(shake_cycles=2)), "PrepareSettings", "shake_cycles"),
+    # the data shapes: State, Shape, the surface's triangulation (plain ValueErrors before)
+    (lambda: engine.Shape("bad", np.zeros((2, 3))), "Shape", "offsets"),
+    (lambda: dataclasses.replace(_one_grain(), vel=np.zeros((5, 2))), "State", "vel"),
+    (lambda: engine.State.from_arrays({}), "State", "from_arrays"),
+    (lambda: engine.build_state([engine.linear_nmer(1, 0.8)], np.zeros((2, 2)), np.zeros(2),
+                                np.zeros((0, 2)), np.zeros(0, np.int64), 1.0, 0.4),
+     "build_state", "coms"),
+    (lambda: delaunay_neighbors(np.zeros((2, 2)), 0.4), "delaunay_neighbors", "pos"),
+    (lambda: delaunay_neighbors(np.random.default_rng(0).random((5, 2)), 0.0),
+     "delaunay_neighbors", "r_g"),
 ])
 def test_every_engine_validation_is_a_parameter_error(call, owner, name):
     """Functions and settings outside the parameter dataclasses refuse as those do (they were
