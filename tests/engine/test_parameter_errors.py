@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 
+import numpy as np
 import pytest
 
 import engine
 from engine.params import DYNAMICS, INTEGRATORS, choices
+from engine.surface import delaunay_neighbors
+
+
+def _one_grain() -> engine.State:
+    return engine.build_state([engine.linear_nmer(1, 0.8)], np.array([[1.0, 1.0]]), np.zeros(1),
+                              np.zeros((0, 2)), np.zeros(0, np.int64), 1.0, 0.4)
 
 
 @pytest.mark.parametrize(("cls", "kwargs", "name", "allowed"), [
@@ -37,14 +45,20 @@ def test_choices_come_from_the_literal_types():
 
 def test_lattice_refuses_a_grain_off_the_lattice_spacing():
     """Elements of a grain go on neighbouring lattice sites (2 r_g apart): a dimer at 0.4 has no
-    lattice placement, and is refused rather than placed off the sites."""
-    from engine import Box, PrepareSettings, linear_nmer, prepare
+    lattice placement, and is refused rather than placed off the sites, by the one scene check
+    (``check_scene``) that ``prepare`` and the study's check both call."""
+    from engine import Box, ContactParams, PrepareSettings, check_scene, linear_nmer, prepare
 
+    settings = PrepareSettings(method="lattice", n_elements=40)
     with pytest.raises(engine.ParameterError) as err:
-        prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4),
-                settings=PrepareSettings(method="lattice", n_elements=40))
-    assert (err.value.owner, err.value.name) == ("PrepareSettings", "method")
-    assert "0.8" in str(err.value) and "0.4" in str(err.value)
+        check_scene(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), ContactParams(), settings)
+    assert (err.value.owner, err.value.name, err.value.value) == ("Shape", "spacing", 0.4)
+    assert "2 r_g = 0.8" in err.value.allowed_text
+    with pytest.raises(engine.ParameterError) as again:
+        prepare(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), settings=settings)
+    assert str(again.value) == str(err.value)
+    check_scene(Box(width=10.0, height=6.0), linear_nmer(2, 0.4), ContactParams(),
+                PrepareSettings(method="drop", n_elements=40))  # a drop takes any spacing
 
 
 @pytest.mark.parametrize(("call", "owner", "name"), [
@@ -58,6 +72,16 @@ def test_lattice_refuses_a_grain_off_the_lattice_spacing():
     (lambda: engine.check_preparation(
         engine.Box(floor="smooth"), engine.ContactParams(), engine.RunParams(),
         engine.PrepareSettings(shake_cycles=2)), "PrepareSettings", "shake_cycles"),
+    # the data shapes: State, Shape, the surface's triangulation (plain ValueErrors before)
+    (lambda: engine.Shape("bad", np.zeros((2, 3))), "Shape", "offsets"),
+    (lambda: dataclasses.replace(_one_grain(), vel=np.zeros((5, 2))), "State", "vel"),
+    (lambda: engine.State.from_arrays({}), "State", "from_arrays"),
+    (lambda: engine.build_state([engine.linear_nmer(1, 0.8)], np.zeros((2, 2)), np.zeros(2),
+                                np.zeros((0, 2)), np.zeros(0, np.int64), 1.0, 0.4),
+     "build_state", "coms"),
+    (lambda: delaunay_neighbors(np.zeros((2, 2)), 0.4), "delaunay_neighbors", "pos"),
+    (lambda: delaunay_neighbors(np.random.default_rng(0).random((5, 2)), 0.0),
+     "delaunay_neighbors", "r_g"),
 ])
 def test_every_engine_validation_is_a_parameter_error(call, owner, name):
     """Functions and settings outside the parameter dataclasses refuse as those do (they were

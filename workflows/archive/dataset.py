@@ -22,10 +22,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import outputs
-from ..execution.records import Record
+from ..execution.records import STATUSES, Record
 from ..study.names import RESULT_PREFIX, SAMPLE_TIME, STATUS_VARIABLES
 
 if TYPE_CHECKING:  # annotations only: reading an archive needs neither the engine nor numba
+    import xarray as xr
+
     from ..study.loader import Study
     from ..study.schema import Param
 
@@ -51,8 +53,11 @@ DIM_NAMES = {
 }
 CF_ATTRS = ("units", "units_model", "long_name")  # copied from the engine's field metadata
 ALWAYS = STATUS_VARIABLES
+MISSING = "missing"  # the status of a grid point without a record (not run)
+ARCHIVE_STATUSES: tuple[str, ...] = (*STATUSES, MISSING)  # the archive's ``status`` values
 STATUS_ATTRS = {
-    "status": {"long_name": "case outcome: ok, failed, unstable or missing"},
+    "status": {"long_name": f"case outcome: {', '.join(ARCHIVE_STATUSES[:-1])} or "
+                            f"{ARCHIVE_STATUSES[-1]}"},
     "status_reason": {"long_name": "why a case is not ok (empty when ok)"},
     "case_id": {"long_name": "case identity (sha256 of its resolved parameters and code)"},
     "stage_id": {"long_name": "identity of the case's preparation stage (packing)"},
@@ -111,7 +116,7 @@ def _fill(arr: np.ndarray, idx: tuple[int, ...], value: list[Any]) -> None:
 
 def build_dataset(
     study: Study, records: Mapping[str, Record], attrs: Mapping[str, str] | None = None
-) -> Any:
+) -> xr.Dataset:
     """The archive Dataset of a study from its stored records (see the module docstring).
 
     Args:
@@ -193,7 +198,7 @@ def build_dataset(
             var.encoding["_FillValue"] = INT_FILL
         data[out_name] = var
 
-    status = np.full(shape, "missing", dtype=object)
+    status = np.full(shape, MISSING, dtype=object)
     reason = np.full(shape, "not run", dtype=object)
     case_ids = np.full(shape, "", dtype=object)
     stage_ids = np.full(shape, "", dtype=object)
@@ -216,7 +221,7 @@ def build_dataset(
                 coords[d] = xr.Variable(d, np.arange(var.sizes[d]), {
                     "units": "1", "long_name": DIM_NAMES.get(d, f"index along {d}")})
     ds = xr.Dataset(data, coords=coords)
-    counts = {s: int(np.sum(status == s)) for s in ("ok", "failed", "unstable", "missing")}
+    counts = {s: int(np.sum(status == s)) for s in ARCHIVE_STATUSES}
     base = {k: v for k, v in study.base.items()
             if not any(k in a.paths for a in study.grid.axes)}
     ds.attrs.update({
@@ -238,7 +243,7 @@ def build_dataset(
     return ds
 
 
-def base_parameter(ds: Any, key: str, default: Any = None) -> Any:
+def base_parameter(ds: xr.Dataset, key: str, default: Any = None) -> Any:
     """A study value that is not a grid axis (e.g. 'model.radius'), from the archive's
     ``base_parameters`` attribute (``build_dataset``); ``default`` when absent or unreadable."""
     try:
@@ -248,7 +253,7 @@ def base_parameter(ds: Any, key: str, default: Any = None) -> Any:
     return base.get(key, default) if isinstance(base, dict) else default
 
 
-def result_variables(ds: Any) -> list[str]:
+def result_variables(ds: xr.Dataset) -> list[str]:
     """Names of the variables (data and coordinates) that are results: all but the wall-clock
     timings (``WALL_CLOCK``). Two runs of one study agree on these exactly."""
     names = [*ds.coords, *ds.data_vars]
@@ -258,7 +263,7 @@ def result_variables(ds: Any) -> list[str]:
             != WALL_CLOCK["coverage_content_type"] and ds[v].attrs.get("units") != "s"]
 
 
-def write_archive(ds: Any, path: str | Path | outputs.Target) -> Path:
+def write_archive(ds: xr.Dataset, path: str | Path | outputs.Target) -> Path:
     """Write the Dataset to ``path`` (netCDF4) through the guarded writer (``outputs``: a
     temporary file, fsync, an atomic rename; a failed write is ``WriteFailed`` naming it).
 
@@ -280,7 +285,7 @@ class NotAnArchive(ValueError):
 MARKER_VAR, MARKER_ATTR = "status", "dimensions_varied"  # every archive has both (build_dataset)
 
 
-def open_archive(path: str | Path) -> Any:
+def open_archive(path: str | Path) -> xr.Dataset:
     """Open an archive (loaded into memory, file closed).
 
     Raises:

@@ -20,12 +20,15 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..study.names import HEADLINE_ATTR
-from .dataset import open_archive
+from .dataset import MISSING, open_archive
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 class QueryError(ValueError):
@@ -65,7 +68,7 @@ def _match(values: np.ndarray, wanted: Any) -> np.ndarray:
     return values == wanted
 
 
-def select(ds: Any, where: Mapping[str, Any]) -> Any:
+def select(ds: xr.Dataset, where: Mapping[str, Any]) -> xr.Dataset:
     """Keep the grid points whose coordinates match ``where`` (see the module docstring).
 
     Args:
@@ -100,10 +103,10 @@ def select(ds: Any, where: Mapping[str, Any]) -> Any:
     return ds
 
 
-def variable(ds: Any, var: str, dims: Sequence[str], who: str) -> Any:
+def variable(ds: xr.Dataset, var: str, dims: Sequence[str], who: str) -> xr.DataArray:
     """``ds[var]``, checked to exist and to have ``dims`` (ValueError naming what is allowed)."""
     if var not in ds:
-        raise ValueError(f"{who}: no variable {var!r}; allowed: {sorted(ds.data_vars)}")
+        raise ValueError(f"{who}: no variable {var!r}; allowed: {sorted(map(str, ds.data_vars))}")
     da = ds[var]
     for d in dims:
         if d not in da.dims:
@@ -111,11 +114,11 @@ def variable(ds: Any, var: str, dims: Sequence[str], who: str) -> Any:
     return da
 
 
-def _grid_coords(ds: Any) -> list[str]:
-    return [c for c in ds.coords if ds[c].ndim == 1 and c != "time"]
+def _grid_coords(ds: xr.Dataset) -> list[str]:
+    return [str(c) for c in ds.coords if ds[c].ndim == 1 and c != "time"]
 
 
-def headline(ds: Any) -> list[str]:
+def headline(ds: xr.Dataset) -> list[str]:
     """The archive's headline variables that it holds, most telling first (theta_s, p_d, …
     for a tilt): its ``headline_variables`` attribute, written by the run from its protocol's
     ``Protocol.headline``; for an archive without it (an older run, or made by hand) the
@@ -131,7 +134,7 @@ def headline(ds: Any) -> list[str]:
     return [v for v in names if v in ds.data_vars]
 
 
-def default_variables(ds: Any) -> list[str]:
+def default_variables(ds: xr.Dataset) -> list[str]:
     """The headline variables (``headline``) where present, else every scalar numeric
     result."""
     dims = set(str(d) for d in (ds.attrs.get("dimensions_varied", "") or "").split())
@@ -148,7 +151,8 @@ def _tally(values: np.ndarray) -> str:
     return " ".join(f"{v}:{c}" for v, c in zip(vals, counts, strict=True))
 
 
-def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
+def reduce(ds: xr.Dataset, mean_over: Sequence[str],
+           variables: Sequence[str]) -> xr.Dataset:
     """``<var>_mean``, ``<var>_std`` and ``<var>_count`` over the ``mean_over`` axes; for a
     text variable ``<var>_count`` (non-empty values) and ``<var>_values`` (each value and how
     often: 'block:7 surface:3').
@@ -188,12 +192,12 @@ def reduce(ds: Any, mean_over: Sequence[str], variables: Sequence[str]) -> Any:
     return res.drop_vars([c for c in res.coords if any(d in mean_over for d in res[c].dims)])
 
 
-def missing_note(ds: Any) -> str | None:
+def missing_note(ds: xr.Dataset) -> str | None:
     """'N of M cases missing …' for a partial archive (status 'missing'), else None."""
     if "status" not in ds.variables:
         return None
     status = np.asarray(ds["status"].values).astype(str).ravel()
-    n_missing = int(np.sum(status == "missing"))
+    n_missing = int(np.sum(status == MISSING))
     if not n_missing:
         return None
     return (f"partial archive: {n_missing} of {status.size} cases missing (not run); "
@@ -224,7 +228,7 @@ def query_archive(
         import pandas as pd
 
         row = {str(c): red[c].item() for c in red.coords if red[c].ndim == 0}
-        row.update({v: red[v].item() for v in keep})
+        row.update({str(v): red[v].item() for v in keep})
         return pd.DataFrame([row])
     df = red[keep].to_dataframe().reset_index()
     for c in red.coords:  # scalar coordinates left by a single-value selection

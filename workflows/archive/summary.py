@@ -13,14 +13,18 @@ from __future__ import annotations
 import json
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..execution.records import STATUSES, Record
+from ..execution.store import Store
+from .dataset import ARCHIVE_STATUSES
 from .query import QueryError, format_frame
 
-STATUS_ORDER = (*STATUSES, "missing")
+if TYPE_CHECKING:
+    import xarray as xr
+
 # `repose ls`: records of lost tasks that older versions stored as failed (computed again)
 LOST = "lost (to run again)"
 PROVENANCE = ("code_version", "code_commit", "host", "platform", "started", "finished",
@@ -42,7 +46,7 @@ def _values(v: Any, limit: int = 12) -> str:
     return ", ".join(items)
 
 
-def describe_archive(ds: Any, path: str | Path) -> str:
+def describe_archive(ds: xr.Dataset, path: str | Path) -> str:
     """The text of ``repose info`` (see the module docstring)."""
     a = ds.attrs
     lines = [f"{path}: study '{a.get('study_name', '?')}', protocol "
@@ -62,7 +66,7 @@ def describe_archive(ds: Any, path: str | Path) -> str:
         np.array([], dtype=str))
     counts = Counter(status.tolist())
     lines.append(f"cases: {status.size}: " + ", ".join(f"{counts.get(s, 0)} {s}"
-                                                     for s in STATUS_ORDER))
+                                                     for s in ARCHIVE_STATUSES))
     if "status_reason" in ds and status.size:
         reasons = np.asarray(ds["status_reason"].values).ravel().astype(str)
         bad = [i for i, s in enumerate(status) if s in ("failed", "unstable")]
@@ -77,7 +81,7 @@ def describe_archive(ds: Any, path: str | Path) -> str:
                                                     "stage_id")]
     lines.append(f"variables: {len(results)}")
     for v in results:
-        extra = [d for d in ds[v].dims if d not in dims]
+        extra = [str(d) for d in ds[v].dims if d not in dims]
         unit = ds[v].attrs.get("units_model") or ds[v].attrs.get("units")
         lines.append(f"  {v}{'(' + ', '.join(extra) + ')' if extra else ''}"
                      f"{' [' + unit + ']' if unit else ''}: {ds[v].attrs.get('long_name', '')}")
@@ -100,17 +104,15 @@ def describe_store(root: str | Path) -> str:
     import pandas as pd
 
     root = Path(root)
-    cases_dir, packings_dir = root / "cases", root / "packings"
-    if not cases_dir.is_dir():
+    store = Store.at(root)
+    if not store.exists():
         raise QueryError(f"{root}: not a store (no cases/ directory); allowed: the store of a "
                          "run, by default <archive dir>/store")
     rows = []
     case_bytes = 0
     stages: set[str] = set()
     unreadable = 0
-    for f in sorted(cases_dir.glob("*.json")):
-        if f.name.startswith("."):
-            continue
+    for f in store.record_files():
         case_bytes += f.stat().st_size
         try:
             d = json.loads(f.read_text(encoding="utf-8"))
@@ -126,8 +128,7 @@ def describe_store(root: str | Path) -> str:
                      "protocol": params.get("study.protocol", "?"),
                      "code": d.get("code", "?"), "status": status,
                      "finished": d.get("finished", ""), "bytes": f.stat().st_size})
-    packs = [p for p in sorted(packings_dir.glob("*.nc")) if not p.name.startswith(".")] \
-        if packings_dir.is_dir() else []
+    packs = store.packing_files()
     pack_bytes = sum(p.stat().st_size for p in packs)
     lines = [f"{root}: {len(rows)} cases ({_size(case_bytes)}), {len(packs)} packings "
              f"({_size(pack_bytes)})"]
@@ -135,7 +136,7 @@ def describe_store(root: str | Path) -> str:
         lines.append(f"  {unreadable} case files could not be read")
     if rows:
         df = pd.DataFrame(rows)
-        table = []
+        table: list[dict[str, Any]] = []
         for (study, protocol, code), g in df.groupby(["study", "protocol", "code"], sort=True):
             n = g["status"].value_counts()
             table.append({"study": study, "protocol": protocol, "cases": len(g),

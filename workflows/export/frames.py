@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,10 +27,14 @@ import engine
 from .. import protocols
 from ..archive.dataset import open_archive
 from ..archive.query import QueryError, select
-from ..execution.packings import load_packing, packing_path
+from ..execution.packings import load_packing
+from ..execution.store import Store, default_store
 from ..study.grid import Case
 from ..study.loader import loads_study
 from .xyz import Frame
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 # 'prepared' (the packing) is every case's; the others are the protocols' (``Protocol.export``)
 WHAT: tuple[str, ...] = ("prepared", *protocols.EXPORT_STATES)
@@ -57,7 +61,7 @@ class Located:
         return self.case.case_id == self.archived_id
 
 
-def _grid_index(full: Any, sel: Any, dims: tuple[str, ...]) -> tuple[int, ...]:
+def _grid_index(full: xr.Dataset, sel: Any, dims: tuple[str, ...]) -> tuple[int, ...]:
     idx = []
     for d in dims:
         if sel.sizes.get(d, 1) != 1:
@@ -87,8 +91,7 @@ def locate(archive: str | Path, where: Mapping[str, str], store: str | Path | No
     case = next(c for c in study.cases if c.index == index)
     archived = str(np.asarray(full["case_id"].values)[index]) if index else str(
         full["case_id"].values)
-    root = Path(store) if store else Path(archive).resolve().parent / "store"
-    path = packing_path(root / "packings", case.stage_id)
+    path = Store.at(store or default_store(archive)).packing_path(case.stage_id)
     spec = case.spec
     if path.exists():
         packing = engine.Packing.from_arrays(dict(load_packing(path).arrays or {}))
@@ -143,7 +146,8 @@ def case_frames(located: Located, what: str) -> list[Frame]:
                                                   "Time": float(pk.state.time)})]
     require_state(located, "export", what, f"--what {what}")
     if what in ("before", "after"):  # the tilt's states (engine.tilt_run)
-        result, states = engine.tilt_run(pk, spec.contact, spec.run, spec.settings)
+        result, states = engine.tilt_run(pk, spec.contact, spec.run,
+                                         spec.settings_as(engine.TiltSettings))
         st = states.before if what == "before" else states.after
         theta = result.theta_stable if what == "before" else result.theta_s
         return [state_frame(st, pk.box, r, {
@@ -151,11 +155,12 @@ def case_frames(located: Located, what: str) -> list[Frame]:
             "gravity_angle_deg": float(np.degrees(st.gravity_angle)),
             "theta_s": float(result.theta_s), "Time": float(st.time)})]
     # the state 'collapse': the trajectory windows of the collapse protocol
-    res = engine.collapse(pk, spec.contact, spec.run, spec.settings)
+    settings = spec.settings_as(engine.CollapseSettings)
+    res = engine.collapse(pk, spec.contact, spec.run, settings)
     n_mobile = pk.state.n_mobile
     grain = pk.state.grain_of[:n_mobile].copy()
     dt = float(spec.run.dt)
-    every = max(1, round(spec.settings.window_every / dt)) * dt  # as the engine samples
+    every = max(1, round(settings.window_every / dt)) * dt  # as the engine samples
     frames = []
     for k, (pos, vel, ang) in enumerate(zip(res.windows, res.window_velocities,
                                             res.window_angles, strict=True)):
