@@ -42,7 +42,8 @@ def bench_failure(seeds: int = 2, n_elements: int = 705, reps: int = 3) -> dict[
                 times = []
                 for _ in range(reps):
                     with cpu_timer() as t_meas:
-                        m = failure_measures(states, 0.4, settings.detector.displacement * 0.4)
+                        r = pk.radius  # the pile's own, not a default
+                        m = failure_measures(states, r, settings.detector.displacement * r)
                     times.append(t_meas["cpu"])
                 piles.append({"aspect": n, "preparation": method, "seed": seed,
                               "theta_s": result.theta_s, "fail_style": m["fail_style"],

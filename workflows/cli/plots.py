@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .common import _locate, _open, _output, _reference, _where
 from .options import _add_archive_io, _level_value, _positive_int
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 def add_parsers(sub: Any) -> None:
@@ -96,7 +99,7 @@ def add_parsers(sub: Any) -> None:
     an.set_defaults(func=cmd_animate)
 
 
-def _save_figure(ax: Any, ds: Any, output: Any) -> Path:
+def _save_figure(ax: Any, ds: xr.Dataset, output: Any) -> Path:
     """Save a figure, with the partial-archive note in it when cases are missing."""
     from ..archive.query import missing_note
     from ..plots import figures as plots
