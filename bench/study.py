@@ -13,11 +13,12 @@ Parts:
 1. ``parallel``: the same study with 1 and with 2 workers (LocalCluster, one thread per
    worker), runs interleaved, medians over ``reps``; speed-up T1/T2 and parallel efficiency
    T1/(2 T2).
-2. ``cold_warm``: the 2-worker run with an empty Numba cache ("cold": the parent compiles every
-   entry point before the workers start, execute.warm_cache; the workers then load the cache)
-   beside the same run with the cache present ("warm", the 2-worker runs of part 1); and the
-   compile cost of one process, ``engine.warm_up()`` in a fresh process with an empty cache vs
-   with the cache present (probe).
+2. ``cold_warm``: the 2-worker run with an empty Numba cache ("cold": the parent compiles the
+   entry points the cases reach before the workers start, execute.warm_cache; the workers then
+   load the cache) beside the same run with the cache present ("warm", the 2-worker runs of
+   part 1); and the compile cost of one process, that warm-up (of the benchmark's study; Table
+   I with ``table1_only``) in a fresh process with an empty cache vs with the cache present
+   (probe).
 3. ``table1``: the committed Table I archive (``results/table1.nc``) and, where present, the
    store that ran it (``runs/store``: per-task start and end times): its wall time on 2 workers
    and the split below; cold Table I = its warm time + the measured cold-minus-warm difference.
@@ -78,13 +79,18 @@ _SUMMARY = re.compile(r"(\d+) cases: (\d+) reused, (\d+) run now \((\d+) ok, (\d
                       r"(\d+) unstable\); (\d+) packings prepared, (\d+) reused; ([\d.]+) s")
 _WARM = re.compile(r"numba cache warm \(([\d.]+) s\)")
 
+# the parent's warm-up of a run of the study (argv: the study file, then --set overrides)
 _PROBE = """
-import json, time
+import json, sys, time
 t0 = time.perf_counter()
 import engine
+from workflows import api
+from workflows.execution import execute
 t1 = time.perf_counter()
-engine.warm_up()
-print(json.dumps({"import_s": t1 - t0, "warm_up_s": time.perf_counter() - t1}))
+use = execute.kernel_use(c.spec for c in api.load_study(sys.argv[1], sys.argv[2:]).cases)
+t2 = time.perf_counter()
+engine.warm_up(use)
+print(json.dumps({"import_s": t1 - t0, "warm_up_s": time.perf_counter() - t2}))
 """
 
 
@@ -301,8 +307,10 @@ def timed_run(study: str | Path, overrides: Sequence[str], workers: int, root: P
             "split": split}
 
 
-def compile_probe(cache_dir: Path | None) -> dict[str, Any]:
-    """``engine.warm_up()`` in a fresh process with ``cache_dir`` empty, then present.
+def compile_probe(cache_dir: Path | None, study: Path = TABLE1_STUDY,
+                  overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """The warm-up of a run of ``study`` (``engine.warm_up`` of ``execute.kernel_use`` of its
+    cases, what the parent compiles) in a fresh process with ``cache_dir`` empty, then present.
 
     Leaves ``cache_dir`` populated (the warm cache of the timed runs). ``cache_dir=None``: only
     the second probe, with the cache this environment already uses (quick runs).
@@ -312,8 +320,8 @@ def compile_probe(cache_dir: Path | None) -> dict[str, Any]:
     for label in ("cold", "warm") if cache_dir is not None else ("warm",):
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=REPO,
-                              capture_output=True, text=True, timeout=1800)
+        proc = subprocess.run([sys.executable, "-c", _PROBE, str(study), *overrides], env=env,
+                              cwd=REPO, capture_output=True, text=True, timeout=1800)
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(f"compile probe ({label}) failed: {proc.stderr[-800:]}")
@@ -486,9 +494,12 @@ def bench_study(quick: bool = False, reps: int | None = None, study: str | Path 
         # quick: the cache this environment uses (tests keep it warm); full: a private one,
         # filled by the probe, so that no one else's edit of engine/ recompiles mid-benchmark
         warm_cache = None if quick and not table1_only else tmp / "numba-warm"
-        log("compile probe: engine.warm_up() in a fresh process"
+        probed = TABLE1_STUDY if table1_only else study
+        log(f"compile probe: the warm-up of {probed.name} in a fresh process"
             + ("" if warm_cache is None else " with an empty Numba cache, then with it present"))
-        res["compile_probe"] = compile_probe(warm_cache)
+        res["compile_probe"] = compile_probe(warm_cache, probed,
+                                             () if table1_only else overrides)
+        res["compile_probe"]["study"] = probed.name
         cw: dict[str, Any] = {
             "per_process_compile_s": res["compile_probe"].get("compile_s", math.nan),
             "per_process_compile_cpu_s": res["compile_probe"].get("compile_cpu_s", math.nan),

@@ -3,8 +3,15 @@
 Public API (no I/O, no study files). See SPEC §1 for the model and its interpretations.
 """
 
-from .collapsing import CollapseResult, CollapseSettings, collapse, flank_slope, spectral_peak
-from .compile import warm_up
+from .collapsing import (
+    CollapseResult,
+    CollapseSettings,
+    collapse,
+    collapse_use,
+    flank_slope,
+    spectral_peak,
+)
+from .compile import KernelUse, minimize_use, run_use, warm_up
 from .detection import DETECTOR_KINDS, AvalancheDetector, Detectors, DetectorSettings
 from .errors import EngineError, ParameterError, StepTooLarge, Unstable
 from .minimization import MinimizeResult, MinimizeSettings, minimize
@@ -19,6 +26,7 @@ from .preparation import (
     check_scene,
     grain_length,
     preparation_run,
+    preparation_use,
     prepare,
     surface_profile,
 )
@@ -39,6 +47,7 @@ from .tilting import (
     tilt,
     tilt_failure,
     tilt_run,
+    tilt_use,
 )
 
 __all__ = [
@@ -58,6 +67,7 @@ __all__ = [
     "Detectors",
     "Energies",
     "EngineError",
+    "KernelUse",
     "MinimizeResult",
     "MinimizeSettings",
     "Packing",
@@ -84,21 +94,26 @@ __all__ = [
     "check_scene",
     "check_tilt",
     "collapse",
+    "collapse_use",
     "critical_dt",
     "failure_measures",
     "flank_slope",
     "grain_length",
     "linear_nmer",
     "minimize",
+    "minimize_use",
     "pair_contact",
     "preparation_run",
+    "preparation_use",
     "prepare",
+    "run_use",
     "spectral_peak",
     "surface_profile",
     "tangential_decay_rate",
     "tilt",
     "tilt_failure",
     "tilt_run",
+    "tilt_use",
     "wall_contact",
     "wall_elements",
     "warm_up",

@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import flow
+from .compile import KernelUse, minimize_use, run_use
 from .errors import ParameterError
 from .minimization import MinimizeSettings, minimize
 from .params import ContactParams, RunParams, check_positive, param
@@ -383,6 +384,16 @@ def _quasi_static(sim: Simulation, settings: CollapseSettings, box_width: float,
             "qs_shift": com_x - float(start[:, 0].mean()),
             "qs_moved_fraction": float(moved.mean()) if n else math.nan,
             "qs_iterations": int(res.iterations), "qs_residual": float(res.residual)}
+
+
+def collapse_use(contact: ContactParams, run: RunParams, settings: CollapseSettings,
+                 n_mobile: int | None = None) -> KernelUse:
+    """The kernels a collapse of a pile of ``n_mobile`` elements reaches (``warm_up``): the
+    model's dynamics (sleeping if asked) and the quasi-static minimisation."""
+    use = run_use(contact, replace(run, sleep=run.sleep or settings.sleep), n_mobile)
+    if settings.quasi_static:
+        use = use | minimize_use(contact, run, settings.minimize, n_mobile)
+    return use
 
 
 def collapse(

@@ -1399,11 +1399,13 @@ def _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start, gra
 
 
 @njit(**JIT_FLAGS)
-def _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, mm, mw,
+def _fire_eval(pos, vel, force, tau, ovl, com, angle, grain_start, grain_of, mm, mw,
                fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy,
                mass, multi, hist, plane_xi, anchor_xi, pos_prev, ang_prev, sv, sw, wz, load):
-    """One force evaluation of FIRE, frictionless (_fire_loads) or with friction."""
-    if friction:
+    """One force evaluation of FIRE, frictionless (_fire_loads; hist None) or with friction.
+    ``hist is None`` is decided when Numba compiles (a None argument prunes the branch), so
+    the frictionless minimiser never compiles the frictional loads."""
+    if hist is not None:
         return _fire_loads_friction(pos, vel, force, tau, ovl, com, angle, grain_start,
                                     grain_of, fmm, fmm_e, fmw, fmw_e, n_mobile, planes, p, gx,
                                     gy, mass, multi, hist, plane_xi, anchor_xi, pos_prev,
@@ -1471,8 +1473,9 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
             last force evaluation.
         grain_of: (n_elem,) grain of each element (-1: wall).
         hist, plane_xi, anchor_xi: static friction's history (section 8; list-aligned,
-            (n_mobile, n_plane), (n_mobile, 2) [length]), updated in place; used when
-            p.mu > 0 or p.stick, else left alone.
+            (n_mobile, n_plane), (n_mobile, 2) [length]), updated in place; hist None when
+            neither p.mu > 0 nor p.stick (then plane_xi and anchor_xi are left alone): a
+            specialisation without the frictional loads, compiled only when used.
         pos_prev, ang_prev: (n_elem, 2), (n_grain,) the configuration of the last force
             evaluation, whose move is each spring's slip (friction only), kept between calls.
 
@@ -1491,8 +1494,8 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
         mw = mm
     gx = p.gravity * math.sin(gravity_angle)
     gy = -p.gravity * math.cos(gravity_angle)
-    friction = p.mu > 0.0 or p.stick > 0.0
-    if friction:
+    friction = hist is not None
+    if hist is not None:
         fmm, fmm_e, fmw, fmw_e = upper_pairs(nbr_start, nbr_idx, n_mobile, half)
     else:
         fmm = np.zeros((0, 2), dtype=np.int32)
@@ -1517,7 +1520,7 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
     n_neg = fire_counts[1]
     n_total = fire_counts[2]
     pending = fire_counts[3]
-    rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
+    rf, rt, om = _fire_eval(pos, vel, force, tau, ovl, com, angle, grain_start,
                             grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx, half,
                             n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi, anchor_xi,
                             pos_prev, ang_prev, sv, sw, wz, load)
@@ -1567,7 +1570,7 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
                     pending = 1
                     status = REBUILD
                     break
-                rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle,
+                rf, rt, om = _fire_eval(pos, vel, force, tau, ovl, com, angle,
                                         grain_start, grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e,
                                         nbr_start, nbr_idx, half, n_mobile, planes, p, gx, gy,
                                         mass, multi, hist, plane_xi, anchor_xi, pos_prev,
@@ -1615,7 +1618,7 @@ def minimize_fire(pos, vel, force, ovl, com, angle, com_vel, omega, grain_start,
         if n_far > 0:
             status = REBUILD
             break
-        rf, rt, om = _fire_eval(friction, pos, vel, force, tau, ovl, com, angle, grain_start,
+        rf, rt, om = _fire_eval(pos, vel, force, tau, ovl, com, angle, grain_start,
                                 grain_of, mm, mw, fmm, fmm_e, fmw, fmw_e, nbr_start, nbr_idx,
                                 half, n_mobile, planes, p, gx, gy, mass, multi, hist, plane_xi,
                                 anchor_xi, pos_prev, ang_prev, sv, sw, wz, load)

@@ -231,7 +231,13 @@ def minimize(
     # to the State at every rebuild and at the end
     nbr_start, nbr_idx = sim.neighbor_list()
     half = sim.mode == kernels.SERIAL_HALF
-    hist = _history_on(s, nbr_start, nbr_idx, half) if sim.friction else np.zeros(0)
+    # None: the kernel's frictionless specialisation (it reads the history when mu > 0 or
+    # on stick plates, even of mu_p = 0, which keep no history: an empty one)
+    hist: NDArray[np.float64] | None = None
+    if sim.friction:
+        hist = _history_on(s, nbr_start, nbr_idx, half)
+    elif sim.kp.mu > 0.0 or sim.kp.stick > 0.0:
+        hist = np.zeros(0)
     pos_prev = s.pos.copy()
     ang_prev = s.angle.copy()
     fire_state = np.array([fp.dt_max * settings.dt_start / settings.dt_max, fp.alpha_start])
@@ -253,7 +259,7 @@ def minimize(
         iterations += int(done)
         evaluations += int(evals)
         if status == kernels.REBUILD:
-            if sim.friction:
+            if sim.friction and hist is not None:
                 _history_off(s, nbr_start, nbr_idx, hist, half)
             sim.rebuild()
             rebuilds += 1
@@ -266,7 +272,7 @@ def minimize(
         if end is not None:
             status_name = end
             break
-    if sim.friction:
+    if sim.friction and hist is not None:
         _history_off(s, nbr_start, nbr_idx, hist, half)
     s.com_vel[:] = 0.0
     s.omega[:] = 0.0

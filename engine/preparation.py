@@ -51,8 +51,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from .compile import KernelUse, minimize_use, run_use
 from .errors import ParameterError
-from .minimization import minimize
+from .minimization import MinimizeSettings, minimize
 from .params import (
     MAGNITUDE,
     ContactParams,
@@ -583,6 +584,21 @@ def preparation_run(
     return replace(run, integrator=settings.prep_integrator, dynamics="inertial",
                    dt=float(settings.prep_dt_fraction * limit),
                    sleep=bool(settings.prep_sleep))
+
+
+def preparation_use(contact: ContactParams, run: RunParams,
+                    settings: PrepareSettings) -> KernelUse:
+    """The kernels ``prepare(box, shape, contact, run, settings)`` reaches (``warm_up``)."""
+    n = None if settings.fill_height is not None else int(settings.n_elements)
+    if settings.method == "drop":
+        use = run_use(contact, preparation_run(contact, run, settings), n)
+    elif settings.lattice_relax == "minimize":
+        use = minimize_use(contact, run, MinimizeSettings(), n)
+    else:
+        use = run_use(contact, run, n)
+    if settings.shake_cycles:  # shaking is the model's dynamics (a lattice too)
+        use = use | run_use(contact, preparation_run(contact, run, settings), n)
+    return use
 
 
 def prepare(

@@ -59,6 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import flow
+from .compile import KernelUse, minimize_use, run_use
 from .detection import Detectors, DetectorSettings, check_watched
 from .errors import ParameterError
 from .minimization import MinimizeResult, MinimizeSettings, check_method, minimize
@@ -375,6 +376,15 @@ class TiltStates:
 
     before: State
     after: State
+
+
+def tilt_use(contact: ContactParams, run: RunParams, settings: TiltSettings,
+             n_mobile: int | None = None) -> KernelUse:
+    """The kernels a tilt of a pile of ``n_mobile`` elements reaches (``warm_up``): the
+    minimiser ('aqs') or the model's dynamics."""
+    if settings.mode == "aqs":
+        return minimize_use(contact, run, settings.minimize, n_mobile)
+    return run_use(contact, run, n_mobile)
 
 
 def tilt(

@@ -38,6 +38,9 @@ CASE_NAMES: tuple[str, ...] = ("run_time", "element_steps")
 RunFunction = Callable[[engine.Packing, engine.ContactParams, engine.RunParams, Any], Any]
 # (settings, dt [time], mobile elements) -> upper bound on the protocol's element-steps
 CostFunction = Callable[[Any, float, float], float]
+# (contact, run, settings, mobile elements or None) -> the kernels it reaches (engine.warm_up)
+KernelsFunction = Callable[[engine.ContactParams, engine.RunParams, Any, int | None],
+                           engine.KernelUse]
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,8 @@ class Protocol:
         run: runs it on a prepared packing, None when the case ends with the packing.
         cost: upper bound on its element-steps (``repose validate``'s estimate).
         description: one line for ``repose validate --schema`` and messages.
+        kernels: the Numba kernels ``run`` reaches (what the parent compiles before the
+            workers start, ``execution.execute.warm_cache``); None when it runs none.
     """
 
     name: str
@@ -59,6 +64,7 @@ class Protocol:
     run: RunFunction | None
     cost: CostFunction
     description: str
+    kernels: KernelsFunction | None = None
 
     def result_names(self) -> tuple[str, ...]:
         """The names a case of this protocol may archive (see the module docstring)."""
@@ -108,9 +114,10 @@ def _no_cost(s: None, dt: float, n: float) -> float:
 PROTOCOLS: Mapping[str, Protocol] = {p.name: p for p in (
     Protocol("tilt", engine.TiltSettings, engine.TiltFailureResult, engine.tilt_failure,
              _tilt_cost, "tilt the prepared pile until it avalanches (Theta_s), and how it "
-             "failed"),
+             "failed", engine.tilt_use),
     Protocol("collapse", engine.CollapseSettings, engine.CollapseResult, engine.collapse,
-             _collapse_cost, "move the right wall out and record the slump"),
+             _collapse_cost, "move the right wall out and record the slump",
+             engine.collapse_use),
     Protocol("prepare", None, None, None, _no_cost, "the prepared packing only"),
 )}
 NAMES: tuple[str, ...] = tuple(PROTOCOLS)

@@ -43,7 +43,8 @@ non-zero, and the next plain run computes the cases left. A store moved or delet
 runs (``errors.StoreGone``: a task found it missing, or records the run had are gone at the end)
 stops it without writing an archive, which would lack the cases the store held.
 
-Parallelism (style §3.8–3.9): the Numba cache is warmed in this process (``engine.warm_up``)
+Parallelism (style §3.8–3.9): the Numba cache is warmed in this process (``engine.warm_up`` of
+the entry points the cases reach, ``kernel_use``)
 before any worker starts, so workers only read it. By default a ``LocalCluster`` with one worker
 process per core (``threads_per_worker=1``, ``NUMBA_NUM_THREADS=OMP_NUM_THREADS=1`` in the
 workers, bound to 127.0.0.1); ``scheduler='tcp://…'`` uses an existing cluster instead;
@@ -60,7 +61,7 @@ import os
 import sys
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -69,6 +70,7 @@ import engine
 
 from .. import outputs
 from ..archive import dataset
+from ..study.case import CaseSpec
 from ..study.grid import Case
 from ..study.loader import Study
 from . import packings, provenance
@@ -140,10 +142,24 @@ class RunSummary:
     lost: list[tuple[str, str]] = field(default_factory=list)  # (case label, why): unrecorded
 
 
-def warm_cache() -> float:
-    """Compile or load every Numba entry point in this process [s] (before workers start)."""
+def kernel_use(specs: Iterable[CaseSpec]) -> engine.KernelUse:
+    """The Numba kernels these cases reach: their preparations' and their protocols'."""
+    use = engine.KernelUse()
+    for spec in specs:
+        prep = spec.prepare
+        use = use | engine.preparation_use(spec.contact, spec.run, prep)
+        if spec.protocol.kernels is not None:
+            n = None if prep.fill_height is not None else (
+                prep.n_elements // spec.aspect * spec.aspect)
+            use = use | spec.protocol.kernels(spec.contact, spec.run, spec.settings, n)
+    return use
+
+
+def warm_cache(specs: Iterable[CaseSpec]) -> float:
+    """Compile or load the Numba entry points these cases reach, in this process [s] (before
+    workers start: ``kernel_use``; an entry point no case reaches is not compiled)."""
     t0 = time.perf_counter()
-    engine.warm_up()
+    engine.warm_up(kernel_use(specs))
     return time.perf_counter() - t0
 
 
@@ -597,7 +613,7 @@ def _run_dask(study: Study, todo: list[Case], store: Store, finish: Callable,
     from distributed import as_completed
     from distributed.utils import silence_logging_cmgr
 
-    warm = warm_cache()
+    warm = warm_cache(c.spec for c in todo)
     progress.message(f"numba cache warm ({warm:.1f} s)")
     # the run says what goes wrong itself, in one line (a lost scheduler, a dead worker): the
     # client's own log lines would repeat it with tracebacks (its reconnection attempts, which
