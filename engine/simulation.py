@@ -101,6 +101,12 @@ def check_contained(s: State, step: int, load: str) -> None:
         return
     x_lo, x_hi, y_lo, y_hi = lines
     pos = s.pos[: s.n_mobile]
+    # the common case in four reductions (fmin/fmax skip a nan, which no mask below flags
+    # either); the masks only to report
+    lo = np.fmin.reduce(pos, axis=0)
+    hi = np.fmax.reduce(pos, axis=0)
+    if not (lo[1] < y_lo or lo[0] < x_lo or hi[0] > x_hi or hi[1] > y_hi):
+        return
     for side, bad in (("below the floor", pos[:, 1] < y_lo),
                       ("beyond the left wall", pos[:, 0] < x_lo),
                       ("beyond the right wall", pos[:, 0] > x_hi),
