@@ -837,7 +837,7 @@ def _move_walls(pos, vel, pos_ref, n_mobile, dt, limit2):
 def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
             grain_start, body_offset, mass, inertia, nbr_start, nbr_idx, pos_ref, planes,
             p, gravity_angle, gravity_rate, move_walls, n_steps, integrator, mode, skin,
-            start_phase):
+            start_phase, threaded):
     """Advance the system up to n_steps steps, stopping early when Python must act.
 
     Args:
@@ -857,6 +857,10 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
         integrator: EULER or VERLET; mode: SERIAL_FULL, SERIAL_HALF or PARALLEL_FULL.
         skin: neighbour skin [length]; a rebuild is asked for when an element moved skin/2.
         start_phase: 1 to resume a Verlet step whose drift was done before a rebuild, else 0.
+        threaded: True with mode PARALLEL_FULL, else None: the specialisation Numba compiles
+            for None has no prange loop (``threaded is not None`` is decided at compile time),
+            so a serial run never compiles the prange twins (a third of this function's
+            compile).
 
     Returns:
         (status, steps_done, gravity_angle, max_overlap, phase): status OK, REBUILD (list
@@ -899,7 +903,7 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
                 n_bad, n_far, _ = _euler_all(
                     dt, grain_start, body_offset, inv_mass, inertia, force, pos, vel, com, angle,
                     com_vel, omega, acc, alpha, pos_ref, ovl, limit2)
-            elif parallel:
+            elif parallel and threaded is not None:
                 _pair_forces_parallel(pos, vel, pairs, n_mobile, p, fp)
                 _gather_parallel(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx,
                                  gy, force, ovl)
@@ -942,7 +946,7 @@ def advance(pos, vel, force, ovl, com, angle, com_vel, omega, acc, alpha,
             if half:
                 _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, True, force,
                              ovl)
-            elif parallel:
+            elif parallel and threaded is not None:
                 _pair_forces_parallel(pos, vel, pairs, n_mobile, p, fp)
                 _gather_parallel(pos, vel, nbr_start, pair_of, sign, fp, n_mobile, planes, p, gx,
                                  gy, force, ovl)

@@ -532,6 +532,7 @@ class Simulation:
                         s.inertia, self._nbr_start, self._nbr_idx, self._pos_ref, s.planes,
                         self.kp, s.gravity_angle, self.gravity_rate, self.move_walls, n,
                         rp.integrator_code, self.mode, rp.skin, self._phase,
+                        True if self.mode == kernels.PARALLEL_FULL else None,
                     )
                 s.step += done
                 s.time += done * rp.dt
