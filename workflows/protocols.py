@@ -53,6 +53,9 @@ AnimateState = Literal["avalanche", "collapse"]
 StateKind = Literal["export", "animate"]
 # the structure variables a summary shows (a case has them with outputs.structure)
 STRUCTURE_HEADLINE: tuple[str, ...] = ("p_d", "p_d_bulk", "psi6")
+# (contact, run, settings, mobile elements or None) -> the kernels it reaches (engine.warm_up)
+KernelsFunction = Callable[[engine.ContactParams, engine.RunParams, Any, int | None],
+                           engine.KernelUse]
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,8 @@ class Protocol:
         animate: the clips ``repose animate --what`` makes of its cases ('avalanche': the
             failing step of a tilt, ``engine.tilt_run``; 'collapse': the slump,
             ``engine.collapse``); the first is the default.
+        kernels: the Numba kernels ``run`` reaches (what the parent compiles before the
+            workers start, ``execution.execute.warm_cache``); None when it runs none.
     """
 
     name: str
@@ -89,6 +94,7 @@ class Protocol:
     cost: CostFunction
     description: str
     check: CheckFunction | None = None
+    kernels: KernelsFunction | None = None
     headline: tuple[str, ...] = STRUCTURE_HEADLINE
     export: tuple[ExportState, ...] = ()
     animate: tuple[AnimateState, ...] = ()
@@ -151,10 +157,12 @@ def _tilt_check(s: engine.TiltSettings, contact: engine.ContactParams, run: engi
 PROTOCOLS: Mapping[str, Protocol] = {p.name: p for p in (
     Protocol("tilt", engine.TiltSettings, engine.TiltFailureResult, engine.tilt_failure,
              _tilt_cost, "tilt the prepared pile until it avalanches (Theta_s), and how it "
-             "failed", check=_tilt_check, headline=("theta_s", *STRUCTURE_HEADLINE),
-             export=("before", "after"), animate=("avalanche",)),
+             "failed", check=_tilt_check, kernels=engine.tilt_use,
+             headline=("theta_s", *STRUCTURE_HEADLINE), export=("before", "after"),
+             animate=("avalanche",)),
     Protocol("collapse", engine.CollapseSettings, engine.CollapseResult, engine.collapse,
              _collapse_cost, "move the right wall out and record the slump",
+             kernels=engine.collapse_use,
              headline=("slope_deg", *STRUCTURE_HEADLINE, "vx_std"), export=("collapse",),
              animate=("collapse",)),
     Protocol("prepare", None, None, None, _no_cost, "the prepared packing only"),
