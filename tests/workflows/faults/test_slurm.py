@@ -36,9 +36,11 @@ pytestmark = [pytest.mark.faults, pytest.mark.cluster]
 # they were loaded drops them
 clusters._jobqueue()
 
-# the tiny study, slower (about 3 s per case) and twice as many cases: a job can be cancelled
-# while its worker computes one, with cases left for a replacement job
-SLOW = ["--set", "protocol.rate=0.005", "--set", "grid.seed=4"]
+# the tiny study, slower (about 6 s per case) and twice as many cases: a job can be cancelled
+# while its worker computes one, with cases left for a replacement job — enough of them that
+# the surviving job has not finished them all before the replacement's worker has started
+# (at 3 s per case, with the machine loaded, it had: the replacement computed nothing)
+SLOW = ["--set", "protocol.rate=0.0025", "--set", "grid.seed=4"]
 LOST_WORKER_TIMEOUT = "3s"  # dask's default 15 s before a lost job is replaced, cut for speed
 
 
