@@ -22,6 +22,17 @@ if [ -f runs/readings.nc ]; then  # the six readings at 705 elements (issue 12)
   repose reference runs/readings.nc --axis aspect > $R/readings_reference.txt
   repose plot line runs/readings.nc --x aspect --hue reading --paper -o $R/readings_705_theta_s.png
 fi
+if [ -f runs/readings_slow.nc ]; then  # the slow-drop reading, all three shapes (issue 21)
+  # made by: repose run studies/readings.toml -o runs/readings_slow.nc --workers 2 \
+  #   --set 'grid.zip.reading.preparation=["drop"]' --set 'grid.zip.reading.feed=["slow"]' \
+  #   --set 'grid.zip.reading.damping_mass=["element"]' --set 'grid.zip.reading.shake_cycles=[0]' \
+  #   --set 'grid.zip.reading.plate_friction=["viscous"]' --set 'grid.zip.reading.mode=["aqs"]'
+  cp runs/readings_slow.nc $R/readings_slow.nc
+  repose query runs/readings_slow.nc --mean-over seed theta_s p_d p_d_bulk psi6 > $R/readings_slow.txt
+  repose ordering runs/readings_slow.nc --var theta_s --axis aspect > $R/readings_slow_ordering.txt
+  repose reference runs/readings_slow.nc --axis aspect > $R/readings_slow_reference.txt
+  repose plot line runs/readings_slow.nc --x aspect --paper --where reading=0 -o $R/readings_slow_theta_s.png
+fi
 if [ -f runs/size.nc ]; then
   cp runs/size.nc $R/size.nc
   repose query runs/size.nc --mean-over seed theta_s theta_fraction surface_length_moved n_surface_grains > $R/size.txt
