@@ -22,7 +22,10 @@ position, velocity and force equals the unedited engine's bit for bit):
   branch_free    every list entry computed, open ones masked by 0 (no branch on r2 < (2 r_g)^2)
   fused_euler    single-element grains: the Euler update and move checks done block by block
                  (64 grains) right after the pairs of their rows, not in a pass of their own
-Ablations (wrong physics, measurement only; the pile's motion and so its work stay the same):
+Other variants (not bit for bit; the pile's motion and so its work stay the same):
+  own_sincos     fdlibm's sincos (``sincos.py``) in the rigid-body updates instead of glibc's:
+                 the same physics, trajectories that differ at rounding level
+  ablations (wrong physics, measurement only):
   no_sqrt_div    r and 1/r from first-order expansions about r = 2 r_g (multiplies only): what
                  the loop costs without its square root and division
   no_damping     the contact without its velocity terms (no v_j loads, no damping arithmetic)
@@ -519,6 +522,27 @@ def _fused(src: str) -> str:
     return src[:a] + FUSED_FN + src[a:]
 
 
+SINCOS = (Path(__file__).parent / "sincos.py").read_text()
+TRIG = """            c = math.cos(a)
+            sn = math.sin(a)
+"""
+
+
+def _own_sincos(src: str) -> str:
+    """fdlibm's sincos (``sincos.py``, inlined) for glibc's in every rigid-body update that
+    has the two-line form: not a rewrite (3 % of the angles round the other way)."""
+    a = SINCOS.index("INV_PIO2 = ")
+    b = SINCOS.index('@njit(error_model="numpy")\ndef many(')
+    helper = SINCOS[a:b].replace('@njit(inline="always", error_model="numpy")',
+                                 "@njit(**INLINE_FLAGS)").replace("def sincos(a):",
+                                                                  "def _sincos(a):")
+    if TRIG not in src:
+        raise ValueError("variant: the rigid-body sincos not found")
+    src = src.replace(TRIG, "            c, sn = _sincos(a)\n")
+    at = src.index("@njit(**INLINE_FLAGS)\ndef _coefs(")
+    return src[:at] + helper + src[at:]
+
+
 REWRITES = {
     "blocked_simd": _swap_half(BLOCKED),
     "gather_simd": _swap_half(GATHER),
@@ -528,6 +552,7 @@ REWRITES = {
     "fused_euler": _fused,
 }
 ABLATIONS = {
+    "own_sincos": _own_sincos,
     "no_sqrt_div": _in_contact((CONTACT_MATH, NO_SQRT_DIV)),
     "no_damping": _in_contact((CONTACT_DAMP, NO_DAMP)),
 }
@@ -546,6 +571,8 @@ def main() -> None:
     ap.add_argument("--el-steps", type=float, default=1.4e7,
                     help="element-steps per timed run (steps = this / N, at least 200)")
     ap.add_argument("--no-lammps", action="store_true")
+    ap.add_argument("--variants", default=None,
+                    help="comma-separated variant names to run (default: all)")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
     import engine
@@ -555,7 +582,13 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="repose-pairloop-"))
     sys.path.insert(0, str(tmp))
     mods = {"as_is": engine}
-    for name, edit in {**REWRITES, **ABLATIONS}.items():
+    chosen = {**REWRITES, **ABLATIONS}
+    if args.variants:
+        unknown = set(args.variants.split(",")) - set(chosen)
+        if unknown:
+            ap.error(f"--variants: unknown {sorted(unknown)}; allowed: {sorted(chosen)}")
+        chosen = {k: v for k, v in chosen.items() if k in args.variants.split(",")}
+    for name, edit in chosen.items():
         dst = tmp / f"engine_{name}"
         shutil.copytree(REPO / "engine", dst, ignore=shutil.ignore_patterns("__pycache__"))
         (dst / "kernels.py").write_text(edit((dst / "kernels.py").read_text()))
