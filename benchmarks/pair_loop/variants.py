@@ -49,42 +49,19 @@ REPO = Path(__file__).resolve().parents[2]
 
 HALF_START = "@njit(**JIT_FLAGS)\ndef _forces_half("
 HALF_END = "@njit(**JIT_FLAGS)\ndef _split_half("
-INIT = '''    dia, dia2, km, cn_m, cn_w, gs_m, gs_w = _coefs(p)
-    radius = p.radius
-    om_all = 0.0
-    if planes.shape[0] == 0 and not p.coulomb > 0.0:
-        fgx = p.mass * gx
-        fgy = p.mass * gy
-        em = p.eta * p.mass
-        for i in range(n_mobile):
-            force[i, 0] = fgx - em * vel[i, 0]
-            force[i, 1] = fgy - em * vel[i, 1]
-            ovl[i] = 0.0
-    else:
-        for i in range(n_mobile):
-            xi = pos[i, 0]
-            yi = pos[i, 1]
-            vxi = vel[i, 0]
-            vyi = vel[i, 1]
-            fx, fy = _body_force(vxi, vyi, p, gx, gy)
-            om = 0.0
-            for q in range(planes.shape[0]):
-                d = planes[q, 0] * xi + planes[q, 1] * yi - planes[q, 2]
-                if d < radius:
-                    ov = radius - d
-                    ax, ay = _plane_force(ov, vxi, vyi, planes[q, 0], planes[q, 1], p)
-                    fx += ax
-                    fy += ay
-                    if ov > om:
-                        om = ov
-            force[i, 0] = fx
-            force[i, 1] = fy
-            ovl[i] = om
-            if om > om_all:
-                om_all = om
-'''
 SIG = ("@njit(**JIT_FLAGS)\n"
        "def _forces_half(pos, vel, mm, mw, n_mobile, planes, p, gx, gy, track, force, ovl):\n")
+
+
+def _half_setup(src: str) -> str:
+    """The set-up of ``_forces_half`` as kernels.py has it (its docstring dropped): the
+    gravity, drag and flat-wall pass before the pair loops, which every rewrite keeps."""
+    a = src.index(SIG) + len(SIG)
+    a = src.index('"""', src.index('"""', a) + 3) + 4
+    return src[a:src.index("    for k in range(mm.shape[0]):", a)]
+
+
+INIT = _half_setup((REPO / "engine" / "kernels.py").read_text())
 # the bench scenes have no flat walls and track is False in the Euler path: the rewrites keep
 # the per-element maxima (track) as the original does
 TRACK_MM = '''            if track:
